@@ -1,0 +1,126 @@
+"""Scan cleaning and sectors, the observation vector, action scaling, planning."""
+
+import math
+
+import numpy as np
+import pytest
+
+from ugv_stack.field import DEMO_FIELD, load_field
+from ugv_stack.messages import Header, Pose2D, Scan
+from ugv_stack.perception.scan import SectorMedian, clean_scan, scan_sectors
+from ugv_stack.planning import astar, build_grid, lookahead_point, path_length
+from ugv_stack.policy.observation import (
+    ObservationLayout,
+    action_to_twist,
+    build_observation,
+    goal_in_robot_frame,
+    twist_to_action,
+)
+
+
+def _scan(ranges, angle_min=0.0, inc=0.017453292519943295, rmin=0.12, rmax=3.5):
+    r = np.asarray(ranges, float)
+    return Scan(
+        Header(1.0, "base_scan"), angle_min, angle_min + inc * (len(r) - 1), inc, rmin, rmax, r
+    )
+
+
+def test_front_obstacle_lands_in_front_sector():
+    r = np.full(360, np.inf)
+    r[0] = 1.0  # straight ahead
+    s = scan_sectors(clean_scan(_scan(r)))
+    assert s.minima[20] == 1.0
+    assert np.all(np.delete(s.minima, 20) == 3.5)
+    assert not s.unknown.any()
+
+
+def test_negative_increment_and_other_angle_min_agree():
+    # The same world seen by a 720-beam RPLIDAR (-pi..pi) and a reversed LDS-01.
+    r1 = np.full(720, np.inf)
+    a1 = -math.pi + np.arange(720) * (2 * math.pi / 720)
+    r1[np.argmin(np.abs(a1 - math.radians(45)))] = 0.8
+    s1 = scan_sectors(clean_scan(_scan(r1, -math.pi, 2 * math.pi / 720, 0.15, 12.0), max_range=3.5))
+    r2 = np.full(360, np.inf)
+    r2[360 - 45] = 0.8  # reversed order: index i at angle -i deg
+    s2 = scan_sectors(clean_scan(_scan(r2, 0.0, -math.radians(1))))
+    # +45 deg is sector 25 of 40 (9 deg wide, starting at -180)
+    assert s1.minima[25] == pytest.approx(0.8) and s2.minima[25] == pytest.approx(0.8)
+    assert np.allclose(s1.minima, s2.minima)
+
+
+def test_invalid_beams_make_unknown_sectors_and_never_free_space():
+    r = np.full(360, np.inf)
+    r[0:9] = np.nan  # sector 20 all NaN
+    r[90:99] = 0.0  # zeros are invalid
+    r[180] = -np.inf  # too close: obstacle at range_min
+    c = clean_scan(_scan(r))
+    s = scan_sectors(c)
+    assert s.unknown[20] and s.invalid_fraction[20] == 1.0
+    assert s.unknown[30]
+    assert s.minima[0] == pytest.approx(0.12)  # 180 deg is in sector 0
+    assert not c.valid[0] and c.valid[180]
+
+
+def test_self_returns_and_out_of_range_are_invalid():
+    r = np.full(360, 2.0)
+    r[10] = 0.03  # the robot's own mast
+    r[11] = 50.0  # beyond range_max (3.5) and beyond the sensor's max: invalid
+    c = clean_scan(_scan(r))
+    assert not c.valid[10] and not c.valid[11]
+
+
+def test_empty_and_malformed_scans_do_not_crash():
+    s = scan_sectors(clean_scan(_scan([])))
+    assert s.unknown.all()
+    bad = Scan(Header(0.0), float("nan"), 0.0, float("nan"), 0.1, 3.5, np.ones(10))
+    assert scan_sectors(clean_scan(bad)).unknown.all()
+
+
+def test_sector_median():
+    m = SectorMedian(3)
+    m(np.array([1.0, 1.0]))
+    m(np.array([5.0, 1.0]))
+    assert np.allclose(m(np.array([1.0, 3.0])), [1.0, 1.0])
+    with pytest.raises(ValueError):
+        SectorMedian(2)
+
+
+def test_observation_layout_and_bounds():
+    lay = ObservationLayout()
+    obs = build_observation(lay, np.full(40, 7.0), 10.0, math.pi, (2.0, -2.0))
+    assert obs.shape == (lay.size,) == (44,) and obs.dtype == np.float32
+    assert obs[:40].max() == 1.0 and obs[40] == 1.0 and obs[41] == pytest.approx(1.0)
+    assert list(obs[42:]) == [1.0, -1.0]
+    with pytest.raises(ValueError):
+        build_observation(lay, np.ones(10), 1.0, 0.0)
+    assert ObservationLayout.from_dict(lay.to_dict()) == lay
+
+
+def test_action_twist_roundtrip():
+    assert action_to_twist(np.array([-1.0, 0.0])) == (0.0, 0.0)
+    assert action_to_twist(np.array([1.0, 1.0])) == pytest.approx((0.22, 2.0))
+    v, w = action_to_twist(np.array([0.3, -0.4]))
+    assert np.allclose(twist_to_action(v, w), [0.3, -0.4], atol=1e-6)
+
+
+def test_goal_in_robot_frame():
+    d, a = goal_in_robot_frame(Pose2D(1.0, 1.0, math.pi / 2), (1.0, 3.0))
+    assert d == pytest.approx(2.0) and a == pytest.approx(0.0)
+    d, a = goal_in_robot_frame(Pose2D(0.0, 0.0, 0.0), (0.0, -1.0))
+    assert a == pytest.approx(-math.pi / 2)
+
+
+def test_astar_stays_clear_of_plants_and_lookahead():
+    fm = load_field(DEMO_FIELD)
+    grid = build_grid(fm)
+    path = astar(grid, (0.8, 0.8), (7.0, 4.4))
+    assert path is not None
+    dense = np.vstack([np.linspace(a, b, 10) for a, b in zip(path[:-1], path[1:], strict=True)])
+    clear = min(fm.clearance(x, y) for x, y in dense[5:-5])
+    assert clear >= 0.1
+    assert path_length(path) >= math.hypot(7.0 - 0.8, 4.4 - 0.8)
+    carrot, k = lookahead_point(path, (0.8, 0.8), 1.0)
+    assert np.linalg.norm(carrot - path[0]) == pytest.approx(1.0, abs=0.15)
+    end, _ = lookahead_point(path, path[-2], 5.0, progress=len(path) - 5)
+    assert np.allclose(end, path[-1])
+    assert astar(grid, (0.8, 0.8), (3.0, 1.6)) is None  # goal inside a crop row

@@ -1,0 +1,85 @@
+"""The ``ugv-stack`` command line.
+
+Each subcommand lives in its own module exposing ``register(subparsers)``; modules import their
+heavy dependencies (pybullet, torch) inside the handler so ``--help`` and the onboard commands
+stay light. A :class:`~ugv_stack.errors.UserError` prints one line and exits with status 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+from ugv_stack import __version__
+from ugv_stack.errors import UserError
+
+# Top-level commands: name -> module with register(subparsers).
+COMMANDS = {
+    "demo": "ugv_stack.commands.demo",
+    "sim": "ugv_stack.commands.sim",
+    "train": "ugv_stack.commands.train",
+    "export": "ugv_stack.commands.export",
+    "eval": "ugv_stack.commands.evaluate",
+    "run": "ugv_stack.commands.onboard",
+    "ground": "ugv_stack.commands.ground",
+    "field": "ugv_stack.commands.field",
+}
+# ``ugv-stack bench NAME``: name -> module with register(subparsers).
+BENCHES = {
+    "sim": "ugv_stack.commands.bench_sim",
+    "runtime": "ugv_stack.commands.bench_runtime",
+    "link": "ugv_stack.commands.bench_link",
+}
+
+
+def _load(modname: str):
+    try:
+        return importlib.import_module(modname)
+    except ModuleNotFoundError as e:
+        if e.name and e.name.startswith("ugv_stack.commands"):
+            return None  # command not built yet
+        raise
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="ugv-stack",
+        description="Sim-to-real stack for an agricultural TurtleBot3: simulate, train, export, run.",
+    )
+    p.add_argument("--version", action="version", version=f"ugv-stack {__version__}")
+    sub = p.add_subparsers(dest="command", metavar="COMMAND")
+    for mod in COMMANDS.values():
+        m = _load(mod)
+        if m is not None:
+            m.register(sub)
+    bench = sub.add_parser("bench", help="benchmarks (figures for BENCHMARKS.md)")
+    bsub = bench.add_subparsers(dest="bench", metavar="BENCH")
+    for mod in BENCHES.values():
+        m = _load(mod)
+        if m is not None:
+            m.register(bsub)
+    bench.set_defaults(func=lambda a: bench.print_help() or 2)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    func = getattr(args, "func", None)
+    if func is None:
+        parser.print_help()
+        return 2
+    try:
+        rc = func(args)
+    except UserError as e:
+        print(f"ugv-stack: error: {e}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("ugv-stack: interrupted", file=sys.stderr)
+        return 130
+    return int(rc or 0)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,1 @@
+"""Perception: LaserScan cleaning and sectors, odometry EKF, people tracking."""

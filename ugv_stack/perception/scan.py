@@ -1,0 +1,136 @@
+"""LaserScan cleaning and reduction to angular sectors.
+
+The same function feeds the policy in the simulator and on the robot, whatever the LiDAR:
+any beam count, positive or negative increment, any ``angle_min`` (LDS-01, LDS-02, RPLIDAR).
+
+Beam semantics (REP-117): +inf = no return within range (free up to ``range_max``);
+-inf = too close (treated as an obstacle at ``range_min``: fail closed); NaN, 0, and values outside
+[range_min, range_max] are invalid. Returns inside the robot's own footprint are invalid too.
+
+Sector ``k`` of ``n`` covers robot-frame angles [-fov/2 + k*fov/n, -fov/2 + (k+1)*fov/n) [rad]
+(sector 0 starts behind-right for a 360 deg fov; the front is the middle sector boundary).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from ugv_stack.messages import Scan
+
+SELF_RADIUS_M = 0.06  # returns closer than this to the LiDAR are the robot itself [m]
+UNKNOWN_FRACTION = 0.5  # a sector with more invalid beams than this is unknown
+
+
+@dataclass(frozen=True)
+class CleanScan:
+    """A cleaned scan in the robot frame: per beam angle [rad], range [m], validity."""
+
+    angles: np.ndarray  # wrapped to [-pi, pi)
+    ranges: np.ndarray  # metres; +inf beams set to range_max; invalid beams NaN
+    valid: np.ndarray  # bool
+    free: np.ndarray  # bool: +inf beams (no return up to range_max)
+    range_max: float
+    stamp: float
+
+    def points(self) -> np.ndarray:
+        """Valid returns (not free beams) as (n, 2) points [m] in the robot frame."""
+        m = self.valid & ~self.free
+        r, a = self.ranges[m], self.angles[m]
+        return np.column_stack([r * np.cos(a), r * np.sin(a)])
+
+
+@dataclass(frozen=True)
+class Sectors:
+    """Per-sector minimum range [m], invalid fraction and the unknown flag."""
+
+    minima: np.ndarray  # [m]; range_max where the sector is free or unknown
+    invalid_fraction: np.ndarray
+    unknown: np.ndarray  # bool
+    centers: np.ndarray  # sector centre angles [rad], robot frame
+    range_max: float
+
+
+def clean_scan(
+    scan: Scan,
+    *,
+    yaw_offset: float = 0.0,
+    self_radius: float = SELF_RADIUS_M,
+    max_range: float | None = None,
+) -> CleanScan:
+    """Clean ``scan``; ``yaw_offset`` [rad] rotates the scan frame into the robot frame.
+
+    ``max_range`` caps the usable range (defaults to ``scan.range_max``; LDS-02 drivers report
+    100 m although the sensor reaches 8 m).
+    """
+    r = np.asarray(scan.ranges, dtype=np.float64)
+    n = len(r)
+    rmin = float(scan.range_min) if math.isfinite(scan.range_min) else 0.0
+    rmax = float(scan.range_max) if math.isfinite(scan.range_max) and scan.range_max > 0 else 3.5
+    if max_range is not None:
+        rmax = min(rmax, max_range)
+    if n == 0 or not math.isfinite(scan.angle_min) or not math.isfinite(scan.angle_increment):
+        empty = np.zeros(0)
+        return CleanScan(
+            empty, empty, empty.astype(bool), empty.astype(bool), rmax, scan.header.stamp
+        )
+    angles = scan.angle_min + scan.angle_increment * np.arange(n) + yaw_offset
+    angles = (angles + np.pi) % (2 * np.pi) - np.pi
+    free = np.isposinf(r) | (np.isfinite(r) & (r > rmax) & (r <= float(scan.range_max)))
+    too_close = np.isneginf(r)
+    with np.errstate(invalid="ignore"):
+        in_range = np.isfinite(r) & (r > 0) & (r >= max(rmin, self_radius)) & (r <= rmax)
+    out = np.full(n, np.nan)
+    out[in_range] = r[in_range]
+    out[free] = rmax
+    out[too_close] = max(rmin, 0.0)
+    valid = in_range | free | too_close
+    return CleanScan(angles, out, valid, free & ~in_range, rmax, scan.header.stamp)
+
+
+def scan_sectors(
+    clean: CleanScan,
+    n_sectors: int = 40,
+    fov: float = 2 * math.pi,
+    unknown_fraction: float = UNKNOWN_FRACTION,
+) -> Sectors:
+    """Reduce a cleaned scan to ``n_sectors`` minima over ``fov`` [rad] centred on the front."""
+    width = fov / n_sectors
+    centers = -fov / 2 + width * (np.arange(n_sectors) + 0.5)
+    minima = np.full(n_sectors, clean.range_max)
+    invalid_fraction = np.ones(n_sectors)
+    if len(clean.angles):
+        k = np.floor((clean.angles + fov / 2) / width).astype(np.int64)
+        if fov >= 2 * math.pi - 1e-9:
+            k %= n_sectors
+        inside = (k >= 0) & (k < n_sectors)
+        k, v, rng = k[inside], clean.valid[inside], clean.ranges[inside]
+        counts = np.bincount(k, minlength=n_sectors)
+        bad = np.bincount(k, weights=(~v).astype(float), minlength=n_sectors)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            invalid_fraction = np.where(counts > 0, bad / np.maximum(counts, 1), 1.0)
+        vals = np.where(v, rng, np.inf)
+        mins = np.full(n_sectors, np.inf)
+        np.minimum.at(mins, k, vals)
+        minima = np.where(np.isfinite(mins), np.minimum(mins, clean.range_max), clean.range_max)
+    unknown = invalid_fraction > unknown_fraction
+    return Sectors(minima, invalid_fraction, unknown, centers, clean.range_max)
+
+
+class SectorMedian:
+    """Optional temporal median over the last ``n`` sector vectors (odd ``n``)."""
+
+    def __init__(self, n: int = 3) -> None:
+        if n < 1 or n % 2 == 0:
+            raise ValueError(f"SectorMedian: n must be odd and >= 1, got {n}")
+        self.n = n
+        self._hist: list[np.ndarray] = []
+
+    def __call__(self, minima: np.ndarray) -> np.ndarray:
+        if self._hist and self._hist[-1].shape != minima.shape:
+            self._hist.clear()
+        self._hist.append(np.asarray(minima, float))
+        self._hist = self._hist[-self.n :]
+        return np.median(np.stack(self._hist), axis=0)

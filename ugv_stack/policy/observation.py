@@ -1,0 +1,104 @@
+"""The policy's observation vector and action scaling, shared by simulator and robot.
+
+Default layout (as the paper's 3-D code, tomasvr/turtlebot3_drlnav), float32, length 44:
+
+====================  =====  ==================================================
+entries               range  meaning
+====================  =====  ==================================================
+0 .. n_sectors-1      [0,1]  sector minimum range / ``range_norm_m`` (clipped)
+n_sectors             [0,1]  goal distance / ``goal_dist_norm_m`` (clipped)
+n_sectors + 1         [-1,1] goal angle in the robot frame / pi
+n_sectors + 2, + 3    [-1,1] previous action (normalised v, w)
+====================  =====  ==================================================
+
+The goal is the local sub-goal handed to the policy (a point on the global path, or the spray
+point when it is closer). Action ``a`` in [-1, 1]^2 maps to v = (a0 + 1) / 2 * V_MAX [m/s] and
+w = a1 * W_MAX [rad/s]; the exported ONNX graph outputs (v, w) directly.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+from ugv_stack.messages import Pose2D
+
+V_MAX = 0.22  # [m/s] TurtleBot3 Burger
+W_MAX = 2.0  # [rad/s] policy limit (the robot allows 2.84)
+
+
+@dataclass(frozen=True)
+class ObservationLayout:
+    """What the model card records about the observation; the runtime must match it."""
+
+    n_sectors: int = 40
+    fov_rad: float = 2 * math.pi
+    range_norm_m: float = 3.5
+    goal_dist_norm_m: float = 3.5
+    goal_encoding: str = "dist_angle"
+    prev_action: bool = True
+    v_max: float = V_MAX
+    w_max: float = W_MAX
+    version: int = 1
+
+    @property
+    def size(self) -> int:
+        return self.n_sectors + 2 + (2 if self.prev_action else 0)
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict) -> ObservationLayout:
+        known = set(cls.__dataclass_fields__)
+        unknown = set(d) - known
+        if unknown:
+            raise ValueError(f"observation layout: unknown keys {sorted(unknown)}")
+        return cls(**d)
+
+
+def goal_in_robot_frame(pose: Pose2D, goal_xy: tuple[float, float]) -> tuple[float, float]:
+    """Distance [m] and bearing [rad, (-pi, pi]] of ``goal_xy`` seen from ``pose``."""
+    dx, dy = goal_xy[0] - pose.x, goal_xy[1] - pose.y
+    ang = math.atan2(dy, dx) - pose.yaw
+    ang = math.atan2(math.sin(ang), math.cos(ang))
+    return math.hypot(dx, dy), ang
+
+
+def build_observation(
+    layout: ObservationLayout,
+    sector_minima: np.ndarray,
+    goal_dist: float,
+    goal_angle: float,
+    prev_action: np.ndarray | tuple[float, float] = (0.0, 0.0),
+) -> np.ndarray:
+    """Assemble the float32 observation (see the module table)."""
+    s = np.asarray(sector_minima, dtype=np.float64)
+    if s.shape != (layout.n_sectors,):
+        raise ValueError(f"expected {layout.n_sectors} sector minima, got shape {s.shape}")
+    parts = [
+        np.clip(s / layout.range_norm_m, 0.0, 1.0),
+        [min(max(goal_dist, 0.0) / layout.goal_dist_norm_m, 1.0), goal_angle / math.pi],
+    ]
+    if layout.prev_action:
+        parts.append(np.clip(np.asarray(prev_action, dtype=np.float64), -1.0, 1.0))
+    return np.concatenate(parts).astype(np.float32)
+
+
+def action_to_twist(
+    action: np.ndarray, layout: ObservationLayout = ObservationLayout()
+) -> tuple[float, float]:
+    """Normalised action [-1, 1]^2 -> (v [m/s], w [rad/s])."""
+    a = np.clip(np.asarray(action, dtype=np.float64), -1.0, 1.0)
+    return float((a[0] + 1.0) / 2.0 * layout.v_max), float(a[1] * layout.w_max)
+
+
+def twist_to_action(
+    v: float, w: float, layout: ObservationLayout = ObservationLayout()
+) -> np.ndarray:
+    """(v [m/s], w [rad/s]) -> normalised action, clipped to [-1, 1]^2."""
+    a0 = 2.0 * v / layout.v_max - 1.0
+    a1 = w / layout.w_max
+    return np.clip(np.array([a0, a1], dtype=np.float32), -1.0, 1.0)
