@@ -123,4 +123,6 @@ def test_astar_stays_clear_of_plants_and_lookahead():
     assert np.linalg.norm(carrot - path[0]) == pytest.approx(1.0, abs=0.15)
     end, _ = lookahead_point(path, path[-2], 5.0, progress=len(path) - 5)
     assert np.allclose(end, path[-1])
-    assert astar(grid, (0.8, 0.8), (3.0, 1.6)) is None  # goal inside a crop row
+    assert astar(grid, (0.8, 0.8), (3.0, 1.6), snap_m=0.0) is None  # goal inside a crop row
+    snapped = astar(grid, (0.8, 0.8), (3.0, 1.6))
+    assert fm.clearance(*snapped[-1]) >= 0.15

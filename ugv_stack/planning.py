@@ -64,15 +64,20 @@ _MOVES = [(1, 0), (-1, 0), (0, 1), (0, -1), (1, 1), (1, -1), (-1, 1), (-1, -1)]
 
 
 def astar(
-    grid: Grid, start: tuple[float, float], goal: tuple[float, float], prefer_clear_m: float = 0.35
+    grid: Grid,
+    start: tuple[float, float],
+    goal: tuple[float, float],
+    prefer_clear_m: float = 0.35,
+    snap_m: float = 0.3,
 ) -> np.ndarray | None:
     """Shortest 8-connected path [m] from ``start`` to ``goal`` as (n, 2), or None.
 
     Cells closer than ``prefer_clear_m`` to a surface cost a little more, so paths keep to lane
-    centres. Start and goal snap to the nearest free cell within 0.3 m.
+    centres. Start and goal in blocked cells snap to the nearest free cell within ``snap_m``
+    (the path then ends at that cell's centre, never inside the obstacle).
     """
-    s = _snap(grid, *grid.cell(*start))
-    g = _snap(grid, *grid.cell(*goal))
+    s = _snap(grid, *grid.cell(*start), snap_m)
+    g = _snap(grid, *grid.cell(*goal), snap_m)
     if s is None or g is None:
         return None
     free, clr, _res = grid.free, grid.clearance, grid.resolution
@@ -110,15 +115,17 @@ def astar(
         cells.append(parent[cells[-1]])
     cells.reverse()
     pts = np.array([grid.center(i, j) for i, j in cells])
-    pts[0] = start
-    pts[-1] = goal
+    if grid.free[grid.cell(*start)]:
+        pts[0] = start
+    if grid.free[grid.cell(*goal)]:
+        pts[-1] = goal
     return pts
 
 
-def _snap(grid: Grid, i: int, j: int) -> tuple[int, int] | None:
+def _snap(grid: Grid, i: int, j: int, snap_m: float) -> tuple[int, int] | None:
     if grid.free[i, j]:
         return (i, j)
-    r = int(math.ceil(0.3 / grid.resolution))
+    r = int(math.ceil(snap_m / grid.resolution))
     best, best_d = None, math.inf
     for di in range(-r, r + 1):
         for dj in range(-r, r + 1):
