@@ -59,6 +59,9 @@ class ObservationLayout:
         return cls(**d)
 
 
+DEFAULT_LAYOUT = ObservationLayout()
+
+
 def goal_in_robot_frame(pose: Pose2D, goal_xy: tuple[float, float]) -> tuple[float, float]:
     """Distance [m] and bearing [rad, (-pi, pi]] of ``goal_xy`` seen from ``pose``."""
     dx, dy = goal_xy[0] - pose.x, goal_xy[1] - pose.y
@@ -88,16 +91,14 @@ def build_observation(
 
 
 def action_to_twist(
-    action: np.ndarray, layout: ObservationLayout = ObservationLayout()
+    action: np.ndarray, layout: ObservationLayout = DEFAULT_LAYOUT
 ) -> tuple[float, float]:
     """Normalised action [-1, 1]^2 -> (v [m/s], w [rad/s])."""
     a = np.clip(np.asarray(action, dtype=np.float64), -1.0, 1.0)
     return float((a[0] + 1.0) / 2.0 * layout.v_max), float(a[1] * layout.w_max)
 
 
-def twist_to_action(
-    v: float, w: float, layout: ObservationLayout = ObservationLayout()
-) -> np.ndarray:
+def twist_to_action(v: float, w: float, layout: ObservationLayout = DEFAULT_LAYOUT) -> np.ndarray:
     """(v [m/s], w [rad/s]) -> normalised action, clipped to [-1, 1]^2."""
     a0 = 2.0 * v / layout.v_max - 1.0
     a1 = w / layout.w_max

@@ -1,0 +1,181 @@
+"""TD3/DDPG learning on a toy task, checkpoint resume, export parity, model rejection."""
+
+from __future__ import annotations
+
+import copy
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+sys.path.insert(0, str(Path(__file__).parent))
+from toy_env import PointGoal, evaluate  # noqa: E402
+
+from ugv_stack.errors import ModelError, UserError  # noqa: E402
+from ugv_stack.policy.onnx_runner import OnnxPolicy  # noqa: E402
+from ugv_stack.policy.td3 import TD3, TD3Config  # noqa: E402
+from ugv_stack.policy.train import Trainer, TrainSpec, load_checkpoint  # noqa: E402
+
+TOY = {
+    "hidden": [64, 64],
+    "batch_size": 128,
+    "learning_starts": 300,
+    "updates_per_step": 1.0,
+    "n_envs": 1,
+    "reward_scale": 1.0,
+    "buffer_size": 20000,
+}
+
+
+def _train(tmp_path, algo, steps, n_obs=4, **kw):
+    spec = TrainSpec(
+        n_workers=0,
+        algo=algo,
+        mode="static",
+        seed=1,
+        out=str(tmp_path / algo),
+        steps=steps,
+        overrides=dict(TOY, **kw.pop("overrides", {})),
+        **kw,
+    )
+    tr = Trainer(spec, env_fns=[lambda: PointGoal(n_obs)], progress=False)
+    return tr, tr.run()
+
+
+def _policy(agent):
+    return lambda o: agent.act(o[None], 0.0, np.random.default_rng(0))[0]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("algo, lr", [("td3", 1e-3), ("ddpg", 1e-3)])
+def test_algorithms_learn_toy_task(tmp_path, algo, lr):
+    untrained = TD3(4, 2, TD3Config(hidden=(64, 64)), seed=3)
+    base = evaluate(_policy(untrained))
+    tr, ck = _train(tmp_path, algo, 3000, overrides={"actor_lr": lr})
+    score = evaluate(_policy(tr.agent))
+    # A good policy reaches the origin in ~10 steps (return about -4 + 5); random about -15.
+    assert score > 0.0, (algo, base, score)
+    assert score > base + 5
+    rows = (tmp_path / algo / "metrics.csv").read_text().splitlines()
+    assert rows[0].startswith("episode,env_steps,wall_s")
+    assert len(rows) > 50
+    assert (tmp_path / algo / "reward.png").stat().st_size > 1000
+    assert (tmp_path / algo / "outcomes.png").stat().st_size > 1000
+
+
+def test_agent_state_roundtrip_continues_identically():
+    cfg = TD3Config(hidden=(32, 32), batch_size=16)
+    rng = np.random.default_rng(0)
+    batches = [
+        {
+            "obs": torch.randn(16, 4),
+            "act": torch.rand(16, 2) * 2 - 1,
+            "rew": torch.randn(16, 1),
+            "next_obs": torch.randn(16, 4),
+            "done": torch.zeros(16, 1),
+        }
+        for _ in range(30)
+    ]
+    a = TD3(4, 2, cfg, seed=5)
+    for b in batches[:10]:
+        a.update(b)
+    saved = copy.deepcopy(a.state_dict())  # as torch.save would
+    b_agent = TD3(4, 2, cfg, seed=99)
+    b_agent.load_state_dict(saved)
+    for b in batches[10:]:
+        a.update(b)
+        b_agent.update(b)
+    for p, q in zip(a.actor.parameters(), b_agent.actor.parameters(), strict=True):
+        assert torch.equal(p, q)
+    for p, q in zip(a.critic2_t.parameters(), b_agent.critic2_t.parameters(), strict=True):
+        assert torch.equal(p, q)
+    assert rng is not None
+
+
+def test_trainer_resume_continues_counters_and_buffer(tmp_path):
+    tr, ck = _train(tmp_path, "td3", 600, save_buffer=True)
+    first = load_checkpoint(ck)
+    assert first["env_steps"] >= 600 and first["episode"] > 0
+    spec = TrainSpec(resume=str(ck), steps=1200, out=str(tmp_path / "td3"), n_workers=0)
+    tr2 = Trainer(spec, env_fns=[lambda: PointGoal(4)], progress=False)
+    assert tr2.buffer.size == tr.buffer.size
+    for p, q in zip(tr.agent.actor.parameters(), tr2.agent.actor.parameters(), strict=True):
+        assert torch.equal(p, q)
+    ck2 = load_checkpoint(tr2.run())
+    assert ck2["env_steps"] >= 1200 and ck2["episode"] > first["episode"]
+    eps = [
+        int(line.split(",")[0])
+        for line in (tmp_path / "td3" / "metrics.csv").read_text().splitlines()[1:]
+    ]
+    assert eps == list(range(1, len(eps) + 1))
+
+
+def test_bad_checkpoint_and_budget_are_user_errors(tmp_path):
+    bad = tmp_path / "x.pt"
+    bad.write_bytes(b"not a checkpoint")
+    with pytest.raises(UserError, match="not a ugv-stack checkpoint"):
+        load_checkpoint(bad)
+    with pytest.raises(UserError, match="not found"):
+        load_checkpoint(tmp_path / "missing.pt")
+    with pytest.raises(UserError, match="no hyperparameter"):
+        _train(tmp_path, "td3", 10, overrides={"nonsense": 1})
+
+
+@pytest.fixture(scope="module")
+def exported(tmp_path_factory):
+    from ugv_stack.policy.export import export
+
+    tmp = tmp_path_factory.mktemp("export")
+    spec = TrainSpec(
+        algo="td3",
+        n_workers=0,
+        seed=2,
+        out=str(tmp / "run"),
+        steps=100,
+        overrides=dict(TOY, learning_starts=50),
+    )
+    tr = Trainer(spec, env_fns=[lambda: PointGoal(44)], progress=False)
+    ck = tr.run()
+    card = export(ck, tmp / "model.onnx")
+    return tmp / "model.onnx", card, tr
+
+
+def test_export_parity_and_card(exported):
+    path, card, tr = exported
+    assert card["parity_max_abs_diff"] <= 1e-5
+    assert card["observation"]["n_sectors"] == 40 and card["inputs"]["obs"] == ["batch", 44]
+    assert card["training"]["episodes"] == tr.episode
+    pol = OnnxPolicy(path)
+    obs = np.random.default_rng(1).uniform(0, 1, (1000, 44)).astype(np.float32)
+    with torch.no_grad():
+        a = tr.agent.actor(torch.from_numpy(obs)).numpy()
+    ref = np.column_stack([(a[:, 0] + 1) / 2 * 0.22, a[:, 1] * 2.0])
+    assert np.abs(pol.batch(obs) - ref).max() <= 1e-5
+    v, w = pol(obs[0])
+    assert 0.0 <= v <= 0.22 and -2.0 <= w <= 2.0
+
+
+def test_corrupt_onnx_and_mismatched_card_are_rejected(exported, tmp_path):
+    path, card, _ = exported
+    bad = tmp_path / "bad.onnx"
+    bad.write_bytes(b"\x08\x01garbage" * 10)
+    (tmp_path / "bad.card.json").write_text(path.with_name("model.card.json").read_text())
+    with pytest.raises(ModelError, match="not a loadable ONNX model"):
+        OnnxPolicy(bad)
+    good = tmp_path / "m.onnx"
+    good.write_bytes(path.read_bytes())
+    with pytest.raises(ModelError, match="model card not found"):
+        OnnxPolicy(good)
+    c = json.loads(path.with_name("model.card.json").read_text())
+    c["observation"]["n_sectors"] = 24
+    (tmp_path / "m.card.json").write_text(json.dumps(c))
+    with pytest.raises(ModelError, match="n_sectors is 24 in the card"):
+        OnnxPolicy(good)
+    (tmp_path / "m.card.json").write_text("{not json")
+    with pytest.raises(ModelError, match="not valid JSON"):
+        OnnxPolicy(good)
+    with pytest.raises(ModelError, match="model file not found"):
+        OnnxPolicy(tmp_path / "none.onnx")

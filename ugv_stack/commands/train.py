@@ -1,0 +1,49 @@
+"""``ugv-stack train``: TD3 or DDPG in the pybullet farm (needs the ``train`` extra)."""
+
+from __future__ import annotations
+
+import argparse
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "train",
+        help="train a TD3/DDPG navigation policy in the simulator",
+        description="Train TD3 or DDPG in the pybullet farm. Writes OUT/metrics.csv, "
+        "OUT/checkpoints/{algo}_{mode}_{episode}.pt, OUT/reward.png and OUT/outcomes.png.",
+    )
+    p.add_argument("--algo", choices=["td3", "ddpg"], default="td3")
+    p.add_argument("--mode", choices=["static", "dynamic"], default="static")
+    p.add_argument(
+        "--preset", choices=["fast", "paper"], default="fast", help="hyperparameter preset"
+    )
+    p.add_argument(
+        "--init", metavar="CHECKPOINT", help="start from these weights (transfer learning)"
+    )
+    p.add_argument("--resume", metavar="CHECKPOINT", help="continue this run")
+    budget = p.add_argument_group("budget (at least one)")
+    budget.add_argument("--episodes", type=int)
+    budget.add_argument("--steps", type=int, help="environment steps")
+    budget.add_argument("--minutes", type=float, help="wall-clock minutes")
+    p.add_argument("--seed", type=int, default=0)
+    src = p.add_mutually_exclusive_group()
+    src.add_argument("--field", metavar="FILE", help="train on one field map")
+    src.add_argument("--generated", action="store_true", help="generated fields (default)")
+    p.add_argument("--out", default="runs/train", help="output folder")
+    p.add_argument("--checkpoint-every", type=int, default=100, metavar="K")
+    p.add_argument("--reward", default="paper", help="reward function by name")
+    p.add_argument("--max-path-m", type=float, help="limit start-to-goal path length [m]")
+    p.add_argument(
+        "--save-buffer", action="store_true", help="save the replay buffer with checkpoints"
+    )
+    p.add_argument("--workers", type=int, default=1, help="simulator worker processes (0 = inline)")
+    p.add_argument("--set", action="append", metavar="NAME=VALUE", help="override a hyperparameter")
+    p.add_argument("--no-progress", action="store_true")
+    p.add_argument("--json", action="store_true", help="print a JSON summary")
+    p.set_defaults(func=_run)
+
+
+def _run(a: argparse.Namespace) -> int:
+    from ugv_stack.policy.train import main
+
+    return main(a)

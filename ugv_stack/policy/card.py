@@ -1,0 +1,62 @@
+"""The model card: a JSON file next to ``model.onnx`` that says what the model expects.
+
+``model.onnx`` -> ``model.card.json``. The runtime refuses a card whose observation layout it
+cannot produce. No torch here: the onboard runtime reads cards too.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from ugv_stack.errors import ModelError
+from ugv_stack.policy.observation import ObservationLayout
+
+CARD_SCHEMA = 1
+
+
+def card_path(model_path: str | Path) -> Path:
+    p = Path(model_path)
+    return p.with_name(p.stem + ".card.json")
+
+
+def read_card(model_path: str | Path) -> dict:
+    cp = card_path(model_path)
+    if not cp.is_file():
+        raise ModelError(f"{cp}: model card not found (expected next to the model)")
+    try:
+        card = json.loads(cp.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as e:
+        raise ModelError(
+            f"{cp}: model card is not valid JSON ({e.msg if hasattr(e, 'msg') else e})"
+        ) from None
+    if not isinstance(card, dict) or card.get("schema") != CARD_SCHEMA:
+        raise ModelError(
+            f"{cp}: unknown model card schema {card.get('schema') if isinstance(card, dict) else None!r}"
+        )
+    return card
+
+
+def card_layout(card: dict, where: str = "model card") -> ObservationLayout:
+    try:
+        return ObservationLayout.from_dict(card["observation"])
+    except (KeyError, TypeError, ValueError) as e:
+        raise ModelError(f"{where}: bad observation layout ({e})") from None
+
+
+def check_layout(card: dict, expected: ObservationLayout, where: str = "model card") -> None:
+    """Raise ModelError naming the first field where the card and the runtime disagree."""
+    got = card_layout(card, where)
+    for k, v in expected.to_dict().items():
+        gv = getattr(got, k)
+        if (isinstance(v, float) and abs(gv - v) > 1e-6) or (not isinstance(v, float) and gv != v):
+            raise ModelError(
+                f"{where}: observation layout mismatch: {k} is {gv!r} in the card, the runtime "
+                f"produces {v!r}"
+            )
+
+
+def write_card(model_path: str | Path, card: dict) -> Path:
+    cp = card_path(model_path)
+    cp.write_text(json.dumps(dict(card, schema=CARD_SCHEMA), indent=2, sort_keys=False) + "\n")
+    return cp

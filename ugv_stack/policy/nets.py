@@ -1,0 +1,66 @@
+"""Actor and critic networks (torch; imported only by training and export).
+
+The actor maps the raw observation to a normalised action in [-1, 1]^2 through ``tanh``; the
+exported graph adds the affine map to (v [m/s], w [rad/s]) as fixed buffers (CleanRL habit).
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+
+def mlp(n_in: int, n_out: int, hidden: tuple[int, ...]) -> nn.Sequential:
+    layers: list[nn.Module] = []
+    last = n_in
+    for h in hidden:
+        layers += [nn.Linear(last, h), nn.ReLU()]
+        last = h
+    layers.append(nn.Linear(last, n_out))
+    return nn.Sequential(*layers)
+
+
+class Actor(nn.Module):
+    """obs (B, n_obs) -> action (B, n_act) in [-1, 1]."""
+
+    def __init__(self, n_obs: int, n_act: int, hidden: tuple[int, ...]) -> None:
+        super().__init__()
+        self.net = mlp(n_obs, n_act, hidden)
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        return torch.tanh(self.net(obs))
+
+
+class Critic(nn.Module):
+    """(obs, action) -> Q (B, 1)."""
+
+    def __init__(self, n_obs: int, n_act: int, hidden: tuple[int, ...]) -> None:
+        super().__init__()
+        self.net = mlp(n_obs + n_act, 1, hidden)
+
+    def forward(self, obs: torch.Tensor, act: torch.Tensor) -> torch.Tensor:
+        return self.net(torch.cat([obs, act], dim=1))
+
+
+class ScaledActor(nn.Module):
+    """The exported graph: raw observation -> (v [m/s], w [rad/s]).
+
+    ``cmd = action * scale + offset`` with ``scale = [v_max / 2, w_max]`` and
+    ``offset = [v_max / 2, 0]``, so a = -1 is standstill and a = 1 full speed.
+    """
+
+    def __init__(self, actor: Actor, v_max: float, w_max: float) -> None:
+        super().__init__()
+        self.actor = actor
+        self.register_buffer("scale", torch.tensor([v_max / 2.0, w_max], dtype=torch.float32))
+        self.register_buffer("offset", torch.tensor([v_max / 2.0, 0.0], dtype=torch.float32))
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        return self.actor(obs) * self.scale + self.offset
+
+
+@torch.no_grad()
+def soft_update(target: nn.Module, source: nn.Module, tau: float) -> None:
+    """Polyak averaging: target <- tau * source + (1 - tau) * target."""
+    for t, s in zip(target.parameters(), source.parameters(), strict=True):
+        t.mul_(1.0 - tau).add_(s, alpha=tau)

@@ -1,0 +1,416 @@
+"""The training loop shared by TD3 and DDPG (torch; imported only by ``ugv-stack train``).
+
+Environments step in a worker process while the learner updates (see :mod:`vecenv`); every
+finished episode becomes a row of ``metrics.csv``; checkpoints ``{algo}_{mode}_{episode}.pt``
+land in ``OUT/checkpoints`` every ``checkpoint_every`` episodes and on Ctrl-C, with ``last.pt``
+always the newest. ``--resume`` continues a run (counters, optimiser and RNG state; the replay
+buffer too when it was saved); ``--init`` starts a new run from another run's weights (the paper's
+static -> dynamic transfer).
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import os
+import shlex
+import subprocess
+import sys
+import time
+from collections import deque
+from collections.abc import Callable, Sequence
+from dataclasses import asdict, dataclass
+from dataclasses import field as dc_field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from ugv_stack.errors import UserError
+from ugv_stack.policy.buffer import ReplayBuffer
+from ugv_stack.policy.ddpg import DDPG, DDPGConfig
+from ugv_stack.policy.noise import GaussianNoise, OrnsteinUhlenbeckNoise
+from ugv_stack.policy.splits import TRAIN_FIELD_SEEDS
+from ugv_stack.policy.td3 import TD3, TD3Config
+from ugv_stack.policy.vecenv import VecEnv
+
+ALGOS = {"td3": (TD3, TD3Config), "ddpg": (DDPG, DDPGConfig)}
+
+
+@dataclass
+class TrainSpec:
+    """What a training run was asked to do (recorded in every checkpoint and the model card)."""
+
+    algo: str = "td3"
+    mode: str = "static"
+    preset: str = "fast"
+    seed: int = 0
+    out: str = "runs/train"
+    episodes: int | None = None
+    steps: int | None = None
+    minutes: float | None = None
+    field: str | None = None  # a field YAML; None = generated fields from the training pool
+    init: str | None = None
+    resume: str | None = None
+    checkpoint_every: int = 100
+    reward: str = "paper"
+    max_path_m: float | None = None
+    save_buffer: bool = False
+    n_workers: int = 1
+    overrides: dict = dc_field(default_factory=dict)  # hyperparameter overrides, name -> value
+    env_kwargs: dict = dc_field(default_factory=dict)
+    command: str = ""
+
+
+def make_farm_env(**kwargs: Any):
+    """Environment factory for worker processes (imports the simulator there)."""
+    from sim.env import FarmNavEnv
+
+    import sim  # noqa: F401  (registers the environment)
+
+    return FarmNavEnv(**kwargs)
+
+
+def farm_env_kwargs(spec: TrainSpec) -> dict:
+    kw: dict[str, Any] = {"mode": spec.mode, "reward": spec.reward}
+    if spec.field:
+        kw["field"] = spec.field
+    else:
+        kw["field_seeds"] = TRAIN_FIELD_SEEDS
+    if spec.max_path_m:
+        kw["max_path_m"] = spec.max_path_m
+    kw.update(spec.env_kwargs)
+    return kw
+
+
+def git_commit() -> str:
+    try:
+        out = subprocess.run(
+            ["git", "rev-parse", "--short", "HEAD"],
+            capture_output=True,
+            text=True,
+            timeout=5,
+            cwd=Path(__file__).resolve().parent,
+        )
+        return out.stdout.strip() or "unknown"
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+
+
+def _make_config(spec: TrainSpec):
+    if spec.algo not in ALGOS:
+        raise UserError(f"--algo: unknown algorithm {spec.algo!r}; expected td3 or ddpg")
+    _, cfg_cls = ALGOS[spec.algo]
+    try:
+        cfg = cfg_cls.preset(spec.preset)
+    except ValueError as e:
+        raise UserError(f"--preset: {e}") from None
+    for k, v in spec.overrides.items():
+        if not hasattr(cfg, k):
+            raise UserError(f"--set: {spec.algo} has no hyperparameter {k!r}")
+        cur = getattr(cfg, k)
+        setattr(cfg, k, type(cur)(v) if not isinstance(cur, tuple) else tuple(v))
+    return cfg
+
+
+def load_checkpoint(path: str | Path) -> dict:
+    p = Path(path)
+    if not p.is_file():
+        raise UserError(f"{p}: checkpoint not found")
+    try:
+        ck = torch.load(p, map_location="cpu", weights_only=False)
+    except Exception as e:  # noqa: BLE001 - any unpickling failure is a bad file
+        raise UserError(f"{p}: not a ugv-stack checkpoint ({type(e).__name__})") from None
+    if not isinstance(ck, dict) or "agent" not in ck or "algo" not in ck:
+        raise UserError(f"{p}: not a ugv-stack checkpoint (missing agent state)")
+    return ck
+
+
+class Trainer:
+    """Runs one training job; ``run()`` returns the path of the last checkpoint."""
+
+    def __init__(
+        self,
+        spec: TrainSpec,
+        env_fns: Sequence[Callable[[], Any]] | None = None,
+        progress: bool = True,
+    ) -> None:
+        self.spec = spec
+        self.out = Path(spec.out)
+        self.ck_dir = self.out / "checkpoints"
+        self.ck_dir.mkdir(parents=True, exist_ok=True)
+        self.progress = progress
+        resume = load_checkpoint(spec.resume) if spec.resume else None
+        if resume is not None:
+            old = TrainSpec(**resume["spec"])
+            spec.algo, spec.mode, spec.preset, spec.seed = old.algo, old.mode, old.preset, old.seed
+            spec.overrides = old.overrides or spec.overrides
+        self.cfg = _make_config(spec)
+        if resume is not None:
+            for k, v in resume["config"].items():
+                if hasattr(self.cfg, k):
+                    setattr(self.cfg, k, tuple(v) if k == "hidden" else v)
+        n_envs = self.cfg.n_envs
+        if env_fns is None:
+            import functools
+
+            kw = farm_env_kwargs(spec)
+            env_fns = [functools.partial(make_farm_env, **kw) for _ in range(n_envs)]
+        self.env_fns = list(env_fns)
+        n_envs = len(self.env_fns)
+        self.rng = np.random.default_rng(spec.seed)
+        self.episode = 0
+        self.env_steps = 0
+        self.wall_prev = 0.0
+        if resume is not None:
+            self.episode, self.env_steps = resume["episode"], resume["env_steps"]
+            self.wall_prev = resume["wall_s"]
+            self.rng.bit_generator.state = resume["np_rng"]
+        seeds = [spec.seed * 1000 + i + 7919 * self.episode for i in range(n_envs)]
+        torch.set_num_threads(1)
+        self.envs = VecEnv(self.env_fns, seeds, n_workers=spec.n_workers)
+        n_obs = self.envs.obs.shape[1]
+        self.n_act = 2
+        agent_cls, _ = ALGOS[spec.algo]
+        self.agent = agent_cls(n_obs, self.n_act, self.cfg, seed=spec.seed)
+        self.init_weights = False
+        if resume is not None:
+            self.agent.load_state_dict(resume["agent"])
+        elif spec.init:
+            ck = load_checkpoint(spec.init)
+            if ck["algo"] != spec.algo:
+                raise UserError(f"--init: checkpoint is {ck['algo']}, not {spec.algo}")
+            try:
+                self.agent.load_state_dict(ck["agent"], weights_only=True)
+            except RuntimeError:
+                raise UserError(
+                    "--init: checkpoint network shapes do not match this preset"
+                ) from None
+            self.init_weights = True
+        self.buffer = ReplayBuffer(self.cfg.buffer_size, n_obs, self.n_act)
+        if resume is not None and (Path(spec.resume).parent / "buffer.npz").is_file():
+            self.buffer.load(Path(spec.resume).parent / "buffer.npz")
+        shape = (n_envs, self.n_act)
+        if spec.algo == "ddpg":
+            self.noise = OrnsteinUhlenbeckNoise(
+                self.cfg.ou_sigma, shape, self.rng, self.cfg.ou_theta
+            )
+        else:
+            self.noise = GaussianNoise(self.cfg.expl_noise, shape, self.rng)
+        self.metrics_path = self.out / "metrics.csv"
+        self.rows: list[dict] = []
+        if resume is not None and self.metrics_path.is_file():
+            with self.metrics_path.open() as f:
+                self.rows = [r for r in csv.DictReader(f) if int(r["episode"]) <= self.episode]
+        self.recent = deque(
+            ((r["outcome"], float(r["reward"])) for r in self.rows[-100:]), maxlen=100
+        )
+        self._fields: list[str] | None = None
+        (self.out / "config.json").write_text(
+            json.dumps(
+                {"spec": asdict(spec), "hyperparameters": self.cfg.to_dict()}, indent=2, default=str
+            )
+        )
+
+    # -- bookkeeping ------------------------------------------------------------------------
+    def _write_row(self, row: dict) -> None:
+        new = self._fields is None
+        if new:
+            base = ["episode", "env_steps", "wall_s", "env", "outcome", "reward", "steps"]
+            base += ["path_length_m", "travelled_m"]
+            self._fields = base + [f"r_{k}" for k in sorted(row["terms"])]
+        flat = {k: row.get(k, "") for k in self._fields if not k.startswith("r_")}
+        flat.update(
+            {f"r_{k}": round(v, 4) for k, v in row["terms"].items() if f"r_{k}" in self._fields}
+        )
+        mode = "a" if self.metrics_path.exists() and (self.rows or not new) else "w"
+        if new and mode == "a":
+            with self.metrics_path.open() as f:
+                self._fields = next(csv.reader(f), self._fields)
+        with self.metrics_path.open(mode, newline="") as f:
+            w = csv.DictWriter(f, fieldnames=self._fields, extrasaction="ignore")
+            if mode == "w":
+                w.writeheader()
+            w.writerow(flat)
+        self.rows.append({k: str(v) for k, v in flat.items()})
+
+    def checkpoint(self, wall_s: float, tag: str | None = None) -> Path:
+        name = tag or f"{self.spec.algo}_{self.spec.mode}_{self.episode}"
+        ck = {
+            "algo": self.spec.algo,
+            "mode": self.spec.mode,
+            "agent": self.agent.state_dict(),
+            "config": self.cfg.to_dict(),
+            "spec": asdict(self.spec),
+            "episode": self.episode,
+            "env_steps": self.env_steps,
+            "wall_s": wall_s,
+            "np_rng": self.rng.bit_generator.state,
+            "n_obs": self.agent.n_obs,
+            "git_commit": git_commit(),
+            "success_rate_100": self.success_rate(),
+        }
+        path = self.ck_dir / f"{name}.pt"
+        tmp = path.with_suffix(".tmp")
+        torch.save(ck, tmp)
+        os.replace(tmp, path)
+        last = self.ck_dir / "last.pt"
+        torch.save(ck, last.with_suffix(".tmp"))
+        os.replace(last.with_suffix(".tmp"), last)
+        if self.spec.save_buffer:
+            self.buffer.save(self.ck_dir / "buffer.npz")
+        return path
+
+    def success_rate(self) -> float:
+        if not self.recent:
+            return 0.0
+        return sum(o == "success" for o, _ in self.recent) / len(self.recent)
+
+    def _done(self, wall_s: float, steps_this_run: int) -> bool:
+        s = self.spec
+        if s.episodes is not None and self.episode >= s.episodes:
+            return True
+        if s.steps is not None and self.env_steps >= s.steps:
+            return True
+        return s.minutes is not None and wall_s - self.wall_prev >= s.minutes * 60
+
+    # -- the loop -----------------------------------------------------------------------------
+    def run(self) -> Path:
+        cfg, spec = self.cfg, self.spec
+        t0 = time.monotonic()
+        bar = None
+        if self.progress:
+            from tqdm import tqdm
+
+            total = spec.episodes if spec.episodes is not None else None
+            bar = tqdm(
+                total=total, initial=self.episode, unit="ep", dynamic_ncols=True, file=sys.stderr
+            )
+        obs = self.envs.obs
+        update_credit = 0.0
+        last_ck = None
+        steps_this_run = 0
+        try:
+            while not self._done(self.wall_prev + time.monotonic() - t0, steps_this_run):
+                warm = self.buffer.size < cfg.learning_starts
+                if warm and not self.init_weights:
+                    act = self.rng.uniform(-1, 1, size=(len(obs), self.n_act)).astype(np.float32)
+                else:
+                    act = self.agent.act(obs, 0.0, self.rng)
+                    act = np.clip(act + self.noise.sample(), -1, 1).astype(np.float32)
+                self.envs.step_async(act)
+                if not warm:  # learn while the simulator steps
+                    update_credit += cfg.updates_per_step * len(obs)
+                    while update_credit >= 1.0:
+                        b = self.buffer.sample(cfg.batch_size, self.rng)
+                        self.agent.update({k: torch.from_numpy(v) for k, v in b.items()})
+                        update_credit -= 1.0
+                nxt, rew, term, trunc, finals, episodes = self.envs.step_wait()
+                self.buffer.add(obs, act, rew, finals, term.astype(np.float32))
+                self.env_steps += len(obs)
+                steps_this_run += len(obs)
+                obs = nxt
+                for i, summary in episodes:
+                    self.noise.reset(i)
+                    self.episode += 1
+                    wall = self.wall_prev + time.monotonic() - t0
+                    row = dict(
+                        summary,
+                        episode=self.episode,
+                        env_steps=self.env_steps,
+                        wall_s=round(wall, 2),
+                        env=i,
+                    )
+                    row["reward"] = round(row["reward"], 3)
+                    self._write_row(row)
+                    self.recent.append((summary["outcome"], summary["reward"]))
+                    if bar is not None:
+                        bar.update(1)
+                        bar.set_postfix(
+                            succ100=f"{self.success_rate():.0%}",
+                            rew100=f"{np.mean([r for _, r in self.recent]):.0f}",
+                            steps=self.env_steps,
+                        )
+                    if self.episode % spec.checkpoint_every == 0:
+                        last_ck = self.checkpoint(wall)
+                    if self._done(wall, steps_this_run):
+                        break
+        except KeyboardInterrupt:
+            print("\ninterrupted: writing a checkpoint", file=sys.stderr)
+        finally:
+            wall = self.wall_prev + time.monotonic() - t0
+            last_ck = self.checkpoint(wall)
+            self.envs.close()
+            if bar is not None:
+                bar.close()
+            try:
+                from ugv_stack.policy.plots import plot_training
+
+                plot_training(self.rows, self.out, f"{spec.algo} {spec.mode}")
+            except Exception as e:  # noqa: BLE001 - plots are a convenience
+                print(f"warning: plots not written: {e}", file=sys.stderr)
+        return last_ck
+
+
+def spec_from_args(a) -> TrainSpec:
+    overrides = {}
+    for item in a.set or []:
+        if "=" not in item:
+            raise UserError(f"--set: expected NAME=VALUE, got {item!r}")
+        k, v = item.split("=", 1)
+        try:
+            overrides[k] = json.loads(v)
+        except json.JSONDecodeError:
+            overrides[k] = v
+    if a.episodes is None and a.steps is None and a.minutes is None and not a.resume:
+        raise UserError("give a budget: --episodes N, --steps N or --minutes M")
+    for name in ("episodes", "steps"):
+        v = getattr(a, name)
+        if v is not None and v <= 0:
+            raise UserError(f"--{name}: must be > 0, got {v}")
+    if a.field and not Path(a.field).is_file():
+        raise UserError(f"--field: {a.field}: file not found")
+    return TrainSpec(
+        algo=a.algo,
+        mode=a.mode,
+        preset=a.preset,
+        seed=a.seed,
+        out=a.out,
+        episodes=a.episodes,
+        steps=a.steps,
+        minutes=a.minutes,
+        field=a.field,
+        init=a.init,
+        resume=a.resume,
+        checkpoint_every=a.checkpoint_every,
+        reward=a.reward,
+        max_path_m=a.max_path_m,
+        save_buffer=a.save_buffer,
+        n_workers=a.workers,
+        overrides=overrides,
+        command="ugv-stack " + " ".join(shlex.quote(x) for x in sys.argv[1:]),
+    )
+
+
+def main(a) -> int:
+    spec = spec_from_args(a)
+    tr = Trainer(spec, progress=not a.no_progress)
+    path = tr.run()
+    rate = tr.success_rate()
+    summary = {
+        "checkpoint": str(path),
+        "episodes": tr.episode,
+        "env_steps": tr.env_steps,
+        "success_rate_100": rate,
+        "wall_s": round(torch.load(path, weights_only=False)["wall_s"], 1),
+    }
+    if a.json:
+        print(json.dumps(summary))
+    else:
+        print(
+            f"{spec.algo} {spec.mode}: {tr.episode} episodes, {tr.env_steps} steps, "
+            f"trailing-100 success {rate:.1%}, checkpoint {path}"
+        )
+    return 0 if math.isfinite(rate) else 1
