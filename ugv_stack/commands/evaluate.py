@@ -1,0 +1,44 @@
+"""``ugv-stack eval --model model.onnx``: success and safety rates in the simulator."""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "eval",
+        help="evaluate an ONNX policy in the simulator",
+        description="Deterministic evaluation (no exploration noise) on seeds disjoint from training.",
+    )
+    p.add_argument("--model", default=None, help="ONNX model (default: the shipped td3_farm.onnx)")
+    src = p.add_mutually_exclusive_group()
+    src.add_argument("--field", metavar="FILE", help="evaluate on one field map")
+    src.add_argument(
+        "--generated", action="store_true", help="generated fields (eval pool, default)"
+    )
+    p.add_argument("--mode", choices=["static", "dynamic"], default="dynamic")
+    p.add_argument("--episodes", type=int, default=100)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--workers", type=int, default=2, help="worker processes")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.add_argument("--no-progress", action="store_true")
+    p.set_defaults(func=_run)
+
+
+def _run(a: argparse.Namespace) -> int:
+    from ugv_stack.policy.evaluate import EvalSpec, evaluate, format_table
+    from ugv_stack.policy.onnx_runner import DEFAULT_MODEL
+
+    spec = EvalSpec(
+        model=a.model or str(DEFAULT_MODEL),
+        mode=a.mode,
+        field=a.field,
+        episodes=a.episodes,
+        seed=a.seed,
+        workers=a.workers,
+    )
+    res = evaluate(spec, progress=not (a.no_progress or a.json))
+    print(json.dumps(res) if a.json else format_table(res))
+    return 0

@@ -1,0 +1,180 @@
+"""Evaluate an exported ONNX policy in the simulator: deterministic, no exploration noise.
+
+Episode ``i`` of a run with seed ``S`` resets the environment with seed
+``EVAL_EPISODE_SEED_OFFSET + S * 100_000 + i``; generated fields come from ``EVAL_FIELD_SEEDS``,
+disjoint from the training pool. Episodes are split across worker processes (``workers``).
+"""
+
+from __future__ import annotations
+
+import math
+import multiprocessing as mp
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ugv_stack.errors import UserError
+from ugv_stack.policy.card import check_layout
+from ugv_stack.policy.splits import EVAL_EPISODE_SEED_OFFSET, EVAL_FIELD_SEEDS
+
+OUTCOMES = ("success", "collision", "crop_contact", "person_contact", "timeout")
+
+
+@dataclass
+class EvalSpec:
+    model: str
+    mode: str = "dynamic"
+    field: str | None = None
+    episodes: int = 100
+    seed: int = 0
+    workers: int = 2
+    env_kwargs: dict | None = None
+
+
+def env_kwargs(spec: EvalSpec) -> dict[str, Any]:
+    kw: dict[str, Any] = {"mode": spec.mode}
+    if spec.field:
+        kw["field"] = spec.field
+    else:
+        kw["field_seeds"] = EVAL_FIELD_SEEDS
+    kw.update(spec.env_kwargs or {})
+    return kw
+
+
+def run_episodes(model: str, kw: dict, seeds: list[int], trajectories: bool = False) -> list[dict]:
+    """Run one episode per seed with the ONNX policy; returns per-episode records."""
+    from sim.env import FarmNavEnv
+
+    from ugv_stack.policy.onnx_runner import OnnxPolicy
+
+    env = FarmNavEnv(**kw)
+    policy = OnnxPolicy(model, expected_layout=None)
+    check_layout(policy.card, env.layout, model)
+    lay = env.layout
+    out = []
+    for s in seeds:
+        obs, info = env.reset(seed=int(s))
+        traj = [tuple(info["pose"][:2])] if trajectories else None
+        steps = 0
+        while True:
+            v, w = policy(obs)
+            a = np.array([2.0 * v / lay.v_max - 1.0, w / lay.w_max], np.float32)
+            obs, _, term, trunc, info = env.step(np.clip(a, -1, 1))
+            steps += 1
+            if traj is not None:
+                traj.append(tuple(info["pose"][:2]))
+            if term or trunc:
+                break
+        rec = {
+            "seed": int(s),
+            "outcome": info["outcome"],
+            "steps": steps,
+            "time_s": steps * 0.1,
+            "path_length_m": float(info["travelled_m"]),
+            "shortest_path_m": float(info["path_length_m"]),
+            "min_person_dist_m": float(info.get("min_person_dist_m", math.inf)),
+        }
+        if traj is not None:
+            rec["trajectory"] = traj
+        out.append(rec)
+    env.close()
+    return out
+
+
+def _chunk(args):
+    return run_episodes(*args)
+
+
+def evaluate(spec: EvalSpec, progress: bool = True) -> dict:
+    if not Path(spec.model).is_file():
+        raise UserError(f"--model: {spec.model}: model file not found")
+    if spec.episodes <= 0:
+        raise UserError(f"--episodes: must be > 0, got {spec.episodes}")
+    if spec.field and not Path(spec.field).is_file():
+        raise UserError(f"--field: {spec.field}: file not found")
+    # Fail fast in this process on a bad model or card, before starting workers.
+    from ugv_stack.policy.onnx_runner import OnnxPolicy
+
+    OnnxPolicy(spec.model)
+    kw = env_kwargs(spec)
+    seeds = [EVAL_EPISODE_SEED_OFFSET + spec.seed * 100_000 + i for i in range(spec.episodes)]
+    chunks = [
+        list(c) for c in np.array_split(seeds, max(1, min(spec.workers, len(seeds)) * 8)) if len(c)
+    ]
+    records: list[dict] = []
+    bar = None
+    if progress:
+        import sys
+
+        from tqdm import tqdm
+
+        bar = tqdm(total=len(seeds), unit="ep", file=sys.stderr, dynamic_ncols=True)
+    if spec.workers <= 1:
+        for c in chunks:
+            records += run_episodes(spec.model, kw, c)
+            if bar:
+                bar.update(len(c))
+    else:
+        with mp.get_context("spawn").Pool(spec.workers) as pool:
+            for recs in pool.imap(_chunk, [(spec.model, kw, c) for c in chunks]):
+                records += recs
+                if bar:
+                    bar.update(len(recs))
+                    bar.set_postfix(
+                        success=f"{np.mean([r['outcome'] == 'success' for r in records]):.1%}"
+                    )
+    if bar:
+        bar.close()
+    return summarise(records, spec)
+
+
+def summarise(records: list[dict], spec: EvalSpec | None = None) -> dict:
+    n = len(records)
+    rate = {o: sum(r["outcome"] == o for r in records) / n for o in OUTCOMES}
+    succ = [r for r in records if r["outcome"] == "success"]
+    ratios = [r["path_length_m"] / r["shortest_path_m"] for r in succ if r["shortest_path_m"] > 0]
+    res = {
+        "episodes": n,
+        "success_rate": rate["success"],
+        "collision_rate": rate["collision"],
+        "crop_contact_rate": rate["crop_contact"],
+        "person_contact_rate": rate["person_contact"],
+        "timeout_rate": rate["timeout"],
+        "mean_path_length_m": float(np.mean([r["path_length_m"] for r in succ])) if succ else None,
+        "mean_time_to_goal_s": float(np.mean([r["time_s"] for r in succ])) if succ else None,
+        "path_ratio": float(np.mean(ratios)) if ratios else None,
+        "min_person_dist_m": float(min(r["min_person_dist_m"] for r in records)),
+    }
+    if spec is not None:
+        res.update(
+            {
+                "model": spec.model,
+                "mode": spec.mode,
+                "field": spec.field or "generated (eval pool)",
+                "seed": spec.seed,
+            }
+        )
+    return res
+
+
+def format_table(res: dict) -> str:
+    def f(v, pct=False):
+        if v is None:
+            return "-"
+        return f"{v:.1%}" if pct else f"{v:.2f}"
+
+    lines = [
+        f"model {res.get('model')}  mode {res.get('mode')}  field {res.get('field')}",
+        f"{'episodes':<22}{res['episodes']}",
+        f"{'success':<22}{f(res['success_rate'], True)}",
+        f"{'collision':<22}{f(res['collision_rate'], True)}",
+        f"{'crop contact':<22}{f(res['crop_contact_rate'], True)}",
+        f"{'person contact':<22}{f(res['person_contact_rate'], True)}",
+        f"{'timeout':<22}{f(res['timeout_rate'], True)}",
+        f"{'mean path length [m]':<22}{f(res['mean_path_length_m'])}",
+        f"{'mean time to goal [s]':<22}{f(res['mean_time_to_goal_s'])}",
+        f"{'path ratio':<22}{f(res['path_ratio'])}",
+    ]
+    return "\n".join(lines)

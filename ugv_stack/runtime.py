@@ -1,0 +1,279 @@
+"""The onboard loop: sense, estimate, decide, shield, act — one goal after another.
+
+No transport code here: a bridge hands :meth:`Runtime.handle` the messages it receives
+(``Scan``, ``Odometry``, ``Imu``) and sends the ``Twist`` that :meth:`Runtime.tick` returns.
+Time is passed in (``now`` [s], the ROS clock), so a replay is deterministic.
+
+Stages (each small and testable alone):
+
+1. sense — :func:`~ugv_stack.perception.scan.clean_scan` and sectors for every scan; the EKF
+   (:class:`~ugv_stack.perception.ekf.OdomEKF`) for odometry and IMU; the people tracker.
+2. estimate — the EKF state at ``now``, mapped into the field frame by ``map_from_odom``.
+3. decide — the global path (A* on the field grid) gives the sub-goal ``lookahead_m`` ahead;
+   :func:`~ugv_stack.policy.observation.build_observation` and the ONNX policy give (v, w).
+4. shield — :class:`~ugv_stack.safety.supervisor.SafetySupervisor` returns the safe command.
+5. act — the goal's state machine: active -> reached -> (spray ``spray_s``) -> sprayed, or
+   failed with a reason (no path, time limit, goal inside a plant's clearance).
+
+Frames: the EKF runs in ``odom``; ``map_from_odom`` (Pose2D) places odom in the field frame
+(identity when the robot's odometry was started at its field pose, as in the simulator).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Protocol
+
+import numpy as np
+
+from ugv_stack.field import FieldMap
+from ugv_stack.messages import Goal, GoalStatus, Imu, Odometry, Pose2D, Scan, Twist
+from ugv_stack.perception.ekf import EstimatedState, OdomEKF
+from ugv_stack.perception.scan import CleanScan, Sectors, clean_scan, scan_sectors
+from ugv_stack.perception.tracker import PeopleTracker
+from ugv_stack.planning import Grid, astar, build_grid, lookahead_point, path_length
+from ugv_stack.policy.observation import (
+    DEFAULT_LAYOUT,
+    ObservationLayout,
+    build_observation,
+    goal_in_robot_frame,
+    twist_to_action,
+)
+from ugv_stack.safety.supervisor import SafetyInputs, SafetySupervisor
+from ugv_stack.safety.types import ActionType, Decision, Event
+
+
+class Policy(Protocol):
+    layout: ObservationLayout
+
+    def __call__(self, obs: np.ndarray) -> tuple[float, float]: ...
+
+
+@dataclass(frozen=True)
+class RuntimeConfig:
+    """Loop parameters (SI units)."""
+
+    control_hz: float = 10.0  # tick rate [Hz]
+    goal_tolerance_m: float = 0.20  # reached when the robot centre is this close [m]
+    spray_s: float = 1.0  # standstill while spraying [s]
+    lookahead_m: float = 1.0  # sub-goal distance along the global path [m]
+    replan_m: float = 0.6  # replan when this far from the path [m]
+    time_limit_slack_s: float = 30.0  # goal time limit = 3 * path / v_max + slack [s]
+    scan_yaw_offset: float = 0.0  # base_scan yaw in base_footprint [rad]
+    scan_max_range_m: float = 3.5  # usable LiDAR range [m]
+    use_supervisor: bool = True  # False only for benchmarks (side by side)
+
+
+@dataclass
+class GoalProgress:
+    goal: Goal
+    path: np.ndarray
+    shortest_m: float
+    started: float
+    deadline: float
+    progress: int = 0
+    travelled_m: float = 0.0
+    reached_at: float | None = None
+    last_xy: tuple[float, float] | None = None
+
+
+@dataclass
+class TickOutput:
+    """What one tick produced: the command to send and everything worth logging."""
+
+    cmd: Twist
+    policy_cmd: Twist | None
+    decision: Decision | None
+    statuses: list[GoalStatus] = field(default_factory=list)
+    pose: Pose2D | None = None
+    subgoal: tuple[float, float] | None = None
+    stage_us: dict[str, float] = field(default_factory=dict)
+
+
+class Runtime:
+    """The onboard loop; see the module docstring."""
+
+    def __init__(
+        self,
+        policy: Policy,
+        field_map: FieldMap,
+        config: RuntimeConfig = RuntimeConfig(),  # noqa: B008 - frozen dataclass
+        supervisor: SafetySupervisor | None = None,
+        map_from_odom: Pose2D = Pose2D(0.0, 0.0, 0.0),  # noqa: B008 - frozen dataclass
+        clock=time.perf_counter,
+    ) -> None:
+        self.policy = policy
+        self.layout: ObservationLayout = getattr(policy, "layout", DEFAULT_LAYOUT)
+        self.field = field_map
+        self.cfg = config
+        self.supervisor = supervisor or SafetySupervisor(field=field_map)
+        self.map_from_odom = map_from_odom
+        self.clock = clock  # only for measuring the loop's own duration
+        self.grid: Grid = build_grid(field_map)
+        self.ekf = OdomEKF()
+        self.tracker = PeopleTracker(field_map)
+        self.clean: CleanScan | None = None
+        self.sectors: Sectors | None = None
+        self.scan_stamp: float | None = None
+        self.odom_stamp: float | None = None
+        self.goal: GoalProgress | None = None
+        self.prev_action = np.zeros(2, np.float32)
+        self.loop_duration = 0.0
+        self.events: list[Event] = []
+        self.bad_messages = 0
+        self.ticks = 0
+        self.last_state: EstimatedState | None = None
+
+    # -- sense --------------------------------------------------------------------------
+    def handle(self, msg: Scan | Odometry | Imu) -> None:
+        """Take one message from a bridge. A malformed message is counted, never raised."""
+        try:
+            if isinstance(msg, Scan):
+                clean = clean_scan(
+                    msg, yaw_offset=self.cfg.scan_yaw_offset, max_range=self.cfg.scan_max_range_m
+                )
+                self.clean = clean
+                self.sectors = scan_sectors(clean, self.layout.n_sectors, self.layout.fov_rad)
+                self.scan_stamp = float(msg.header.stamp)
+                st = self.ekf.state(self.scan_stamp)
+                if st is not None:
+                    self.tracker.update(clean, self._to_map(st.pose), self.scan_stamp)
+            elif isinstance(msg, Odometry):
+                if self.ekf.update_odom(msg):
+                    self.odom_stamp = float(msg.header.stamp)
+            elif isinstance(msg, Imu):
+                self.ekf.update_imu(msg)
+            else:
+                self.bad_messages += 1
+        except (ValueError, TypeError, IndexError, FloatingPointError, AttributeError):
+            self.bad_messages += 1
+
+    def _to_map(self, p: Pose2D) -> Pose2D:
+        m = self.map_from_odom
+        c, s = math.cos(m.yaw), math.sin(m.yaw)
+        yaw = math.atan2(math.sin(p.yaw + m.yaw), math.cos(p.yaw + m.yaw))
+        return Pose2D(m.x + c * p.x - s * p.y, m.y + s * p.x + c * p.y, yaw)
+
+    # -- goals --------------------------------------------------------------------------
+    def set_goal(self, goal: Goal | None, now: float) -> list[GoalStatus]:
+        """Make ``goal`` the active goal (None clears it); returns the status changes."""
+        self.goal = None
+        if goal is None:
+            return []
+        if not (math.isfinite(goal.x) and math.isfinite(goal.y)) or not self.field.inside(
+            goal.x, goal.y
+        ):
+            return [GoalStatus(goal.goal_id, "failed", now, "outside_field")]
+        cfg = self.supervisor.config
+        need = self.supervisor.footprint.bounding_radius + cfg.plant_clearance
+        c, r = self.field.static_circles()
+        if len(c) and float(np.min(np.hypot(c[:, 0] - goal.x, c[:, 1] - goal.y) - r)) < need:
+            return [GoalStatus(goal.goal_id, "failed", now, "in_clearance")]
+        st = self.ekf.state(now)
+        if st is None:
+            return [GoalStatus(goal.goal_id, "failed", now, "no_odometry")]
+        pose = self._to_map(st.pose)
+        path = astar(self.grid, (pose.x, pose.y), (goal.x, goal.y), snap_m=0.3)
+        if path is None:
+            return [GoalStatus(goal.goal_id, "failed", now, "no_path")]
+        if np.hypot(*(path[-1] - [goal.x, goal.y])) > self.cfg.goal_tolerance_m:
+            path = np.vstack([path, [goal.x, goal.y]])
+        length = path_length(path)
+        limit = 3.0 * length / self.layout.v_max + self.cfg.time_limit_slack_s
+        self.goal = GoalProgress(goal, path, length, now, now + limit, last_xy=(pose.x, pose.y))
+        self.supervisor.reset()
+        return [GoalStatus(goal.goal_id, "active", now)]
+
+    def cancel(self, goal_id: str, now: float) -> list[GoalStatus]:
+        if self.goal is not None and self.goal.goal.goal_id == goal_id:
+            self.goal = None
+            return [GoalStatus(goal_id, "cancelled", now)]
+        return []
+
+    # -- the tick -----------------------------------------------------------------------
+    def tick(self, now: float) -> TickOutput:
+        """One control period: returns the command to send (always finite)."""
+        t_start = self.clock()
+        stages: dict[str, float] = {}
+        self.ticks += 1
+        statuses: list[GoalStatus] = []
+        t = self.clock()
+        st = self.ekf.state(now)
+        self.last_state = st
+        pose = self._to_map(st.pose) if st is not None else None
+        tracks = self.tracker.tracks(stamp=now) if pose is not None else []
+        stages["estimate_us"] = (self.clock() - t) * 1e6
+        policy_cmd: Twist | None = None
+        subgoal = None
+        g = self.goal
+        if g is not None and pose is not None:
+            if g.last_xy is not None:
+                g.travelled_m += math.hypot(pose.x - g.last_xy[0], pose.y - g.last_xy[1])
+            g.last_xy = (pose.x, pose.y)
+            dist = math.hypot(g.goal.x - pose.x, g.goal.y - pose.y)
+            if g.reached_at is None and dist <= self.cfg.goal_tolerance_m:
+                g.reached_at = now
+                statuses.append(GoalStatus(g.goal.goal_id, "reached", now))
+            if g.reached_at is not None:
+                if now - g.reached_at >= self.cfg.spray_s:
+                    statuses.append(GoalStatus(g.goal.goal_id, "sprayed", now))
+                    self.goal = g = None
+            elif now > g.deadline:
+                statuses.append(GoalStatus(g.goal.goal_id, "failed", now, "time_limit"))
+                self.goal = g = None
+        if g is not None and g.reached_at is None and pose is not None and self.sectors is not None:
+            t = self.clock()
+            d_path = np.min(np.hypot(g.path[:, 0] - pose.x, g.path[:, 1] - pose.y))
+            if d_path > self.cfg.replan_m:
+                new = astar(self.grid, (pose.x, pose.y), (g.goal.x, g.goal.y), snap_m=0.3)
+                if new is not None:
+                    g.path, g.progress = new, 0
+            carrot, g.progress = lookahead_point(
+                g.path, (pose.x, pose.y), self.cfg.lookahead_m, g.progress
+            )
+            if math.hypot(g.goal.x - pose.x, g.goal.y - pose.y) <= self.cfg.lookahead_m:
+                carrot = np.array([g.goal.x, g.goal.y])
+            subgoal = (float(carrot[0]), float(carrot[1]))
+            gd, ga = goal_in_robot_frame(pose, subgoal)
+            obs = build_observation(self.layout, self.sectors.minima, gd, ga, self.prev_action)
+            stages["observe_us"] = (self.clock() - t) * 1e6
+            t = self.clock()
+            v, w = self.policy(obs)
+            policy_cmd = Twist(v, w, now)
+            stages["policy_us"] = (self.clock() - t) * 1e6
+        t = self.clock()
+        decision = None
+        if self.cfg.use_supervisor:
+            inputs = SafetyInputs(
+                state=None if st is None else EstimatedState(pose, st.v, st.w, st.cov, st.stamp),
+                clean=self.clean,
+                sectors=self.sectors,
+                scan_stamp=self.scan_stamp,
+                people=tracks,
+                odom_stamp=self.odom_stamp,
+                goal=None if self.goal is None else (self.goal.goal.x, self.goal.goal.y),
+                loop_duration=self.loop_duration,
+                cmd_new=policy_cmd is not None,
+                cmd_stamp=None if policy_cmd is None else now,
+            )
+            idle = policy_cmd is None
+            decision = self.supervisor.decide(
+                policy_cmd if not idle else Twist(0.0, 0.0, now), inputs, now
+            )
+            cmd = Twist(0.0, 0.0, now) if idle else decision.twist
+            self.events.extend(
+                e for e in decision.events if not idle or e.action != ActionType.STOP
+            )
+        else:
+            cmd = (
+                policy_cmd
+                if policy_cmd is not None and policy_cmd.is_finite()
+                else Twist(0.0, 0.0, now)
+            )
+        stages["shield_us"] = (self.clock() - t) * 1e6
+        self.prev_action = twist_to_action(cmd.v, cmd.w, self.layout)
+        self.loop_duration = self.clock() - t_start
+        stages["tick_us"] = self.loop_duration * 1e6
+        return TickOutput(cmd, policy_cmd, decision, statuses, pose, subgoal, stages)
