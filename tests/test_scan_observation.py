@@ -126,3 +126,12 @@ def test_astar_stays_clear_of_plants_and_lookahead():
     assert astar(grid, (0.8, 0.8), (3.0, 1.6), snap_m=0.0) is None  # goal inside a crop row
     snapped = astar(grid, (0.8, 0.8), (3.0, 1.6))
     assert fm.clearance(*snapped[-1]) >= 0.15
+
+
+def test_far_returns_are_invalid_unless_opted_in():
+    r = np.full(720, np.inf)
+    r[0] = 18.5  # a corridor return beyond the driver's range_max of 12 m
+    scan = _scan(r, -math.pi, 2 * math.pi / 720, 0.15, 12.0)
+    assert not clean_scan(scan, max_range=3.5).valid[0]
+    c = clean_scan(scan, max_range=3.5, far_is_free=True)
+    assert c.valid[0] and c.free[0] and c.ranges[0] == 3.5

@@ -63,6 +63,7 @@ class RuntimeConfig:
     time_limit_slack_s: float = 30.0  # goal time limit = 3 * path / v_max + slack [s]
     scan_yaw_offset: float = 0.0  # base_scan yaw in base_footprint [rad]
     scan_max_range_m: float = 3.5  # usable LiDAR range [m]
+    scan_far_is_free: bool = False  # returns beyond the driver's range_max count as free
     use_supervisor: bool = True  # False only for benchmarks (side by side)
 
 
@@ -125,14 +126,19 @@ class Runtime:
         self.bad_messages = 0
         self.ticks = 0
         self.last_state: EstimatedState | None = None
+        self._sense_us: dict[str, float] = {}  # message handling time since the last tick
 
     # -- sense --------------------------------------------------------------------------
     def handle(self, msg: Scan | Odometry | Imu) -> None:
         """Take one message from a bridge. A malformed message is counted, never raised."""
+        t0 = self.clock()
         try:
             if isinstance(msg, Scan):
                 clean = clean_scan(
-                    msg, yaw_offset=self.cfg.scan_yaw_offset, max_range=self.cfg.scan_max_range_m
+                    msg,
+                    yaw_offset=self.cfg.scan_yaw_offset,
+                    max_range=self.cfg.scan_max_range_m,
+                    far_is_free=self.cfg.scan_far_is_free,
                 )
                 self.clean = clean
                 self.sectors = scan_sectors(clean, self.layout.n_sectors, self.layout.fov_rad)
@@ -149,6 +155,9 @@ class Runtime:
                 self.bad_messages += 1
         except (ValueError, TypeError, IndexError, FloatingPointError, AttributeError):
             self.bad_messages += 1
+        dt_us = (self.clock() - t0) * 1e6
+        key = "scan_us" if isinstance(msg, Scan) else "odom_imu_us"
+        self._sense_us[key] = self._sense_us.get(key, 0.0) + dt_us
 
     def _to_map(self, p: Pose2D) -> Pose2D:
         m = self.map_from_odom
@@ -196,7 +205,8 @@ class Runtime:
     def tick(self, now: float) -> TickOutput:
         """One control period: returns the command to send (always finite)."""
         t_start = self.clock()
-        stages: dict[str, float] = {}
+        stages: dict[str, float] = {"scan_us": 0.0, "odom_imu_us": 0.0, **self._sense_us}
+        self._sense_us = {}
         self.ticks += 1
         statuses: list[GoalStatus] = []
         t = self.clock()
@@ -275,5 +285,5 @@ class Runtime:
         stages["shield_us"] = (self.clock() - t) * 1e6
         self.prev_action = twist_to_action(cmd.v, cmd.w, self.layout)
         self.loop_duration = self.clock() - t_start
-        stages["tick_us"] = self.loop_duration * 1e6
+        stages["tick_us"] = self.loop_duration * 1e6 + stages["scan_us"] + stages["odom_imu_us"]
         return TickOutput(cmd, policy_cmd, decision, statuses, pose, subgoal, stages)

@@ -59,11 +59,14 @@ def clean_scan(
     yaw_offset: float = 0.0,
     self_radius: float = SELF_RADIUS_M,
     max_range: float | None = None,
+    far_is_free: bool = False,
 ) -> CleanScan:
     """Clean ``scan``; ``yaw_offset`` [rad] rotates the scan frame into the robot frame.
 
     ``max_range`` caps the usable range (defaults to ``scan.range_max``; LDS-02 drivers report
-    100 m although the sensor reaches 8 m).
+    100 m although the sensor reaches 8 m). ``far_is_free`` treats finite returns beyond the
+    driver's ``range_max`` as free space instead of invalid (some RPLIDAR drivers report 18 m
+    returns with range_max 12 m); off by default, as REP-117 says they are invalid.
     """
     r = np.asarray(scan.ranges, dtype=np.float64)
     n = len(r)
@@ -78,7 +81,8 @@ def clean_scan(
         )
     angles = scan.angle_min + scan.angle_increment * np.arange(n) + yaw_offset
     angles = (angles + np.pi) % (2 * np.pi) - np.pi
-    free = np.isposinf(r) | (np.isfinite(r) & (r > rmax) & (r <= float(scan.range_max)))
+    far_limit = np.inf if far_is_free else float(scan.range_max)
+    free = np.isposinf(r) | (np.isfinite(r) & (r > rmax) & (r <= far_limit))
     too_close = np.isneginf(r)
     with np.errstate(invalid="ignore"):
         in_range = np.isfinite(r) & (r > 0) & (r >= max(rmin, self_radius)) & (r <= rmax)

@@ -1,0 +1,370 @@
+"""Planar odometry EKF: wheel odometry (pose and/or twist) fused with the IMU yaw rate.
+
+State ``x = [x, y, yaw, v, w]``: position [m] and heading [rad] of base_footprint in the odom
+frame (REP-103/105), forward speed v [m/s] and yaw rate w [rad/s]. Constant-velocity unicycle
+motion over a step ``dt`` [s]::
+
+    x'   = x + v cos(yaw) dt          F = | 1 0 -v sin(yaw) dt  cos(yaw) dt  0  |
+    y'   = y + v sin(yaw) dt              | 0 1  v cos(yaw) dt  sin(yaw) dt  0  |
+    yaw' = yaw + w dt                     | 0 0  1              0            dt |
+    v'   = v,  w' = w                     | 0 0  0              1            0  |
+                                          | 0 0  0              0            1  |
+
+Process noise: white acceleration (ACCEL_STD, ALPHA_STD) through G = d(x')/d(a, alpha) plus a
+small pose diffusion for wheel slip. Measurements are linear (H selects state entries); the yaw
+residual is wrapped to (-pi, pi].
+
+Built on filterpy's ``KalmanFilter`` (the nonlinear mean enters as the control term, the
+Jacobian F propagates P): its ``ExtendedKalmanFilter.update`` calls ``scipy.linalg.inv``, which
+costs about 0.7 ms per 5x5 inverse with SciPy 1.17 here against 6 us for ``numpy.linalg.inv``.
+
+Robustness, all counted in :class:`EkfCounters`:
+
+* Mahalanobis gate per message (chi-square 99.9 % for its dimension); an odometry stream that
+  keeps failing the gate ODOM_RESET_AFTER times in a row is taken as an odometry reset and the
+  filter re-initialises on it.
+* A history of accepted measurements over HISTORY_S: a message older than the newest is inserted
+  in stamp order and the newer ones are re-applied; older than the history -> ``late``; the same
+  kind and stamp twice -> ``duplicate``.
+* A clock jump (backwards by more than JUMP_S, or a gap above MAX_GAP_S) re-initialises on the
+  next odometry message.
+* Non-finite input is refused; an update that would produce NaN/inf is rolled back.
+
+:meth:`OdomEKF.predict_to` is non-destructive: it extrapolates the posterior to ``t`` without
+changing it, so a measurement stamped before ``t`` that arrives later still fuses in order.
+"""
+
+from __future__ import annotations
+
+import bisect
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+from filterpy.kalman import KalmanFilter
+
+from ugv_stack.messages import Imu, Odometry, Pose2D
+
+DIM_X = 5
+X, Y, YAW, V, W = range(DIM_X)
+
+# Measurement noise defaults (used when a message carries no usable covariance).
+ODOM_POS_STD = 0.02  # odometry position [m]
+ODOM_YAW_STD = 0.02  # odometry heading [rad]
+ODOM_V_STD = 0.02  # odometry forward speed [m/s]
+ODOM_W_STD = 0.05  # odometry yaw rate [rad/s]
+IMU_WZ_STD_MIN = 0.005  # floor on the IMU yaw-rate std [rad/s]
+MIN_VAR = 1e-8  # floor on any measurement variance [unit^2]
+# Process noise.
+ACCEL_STD = 1.0  # forward acceleration std [m/s^2] (TurtleBot3 max accel 1.0 m/s^2)
+ALPHA_STD = 3.0  # yaw acceleration std [rad/s^2]
+POSE_DIFFUSION = 1e-4  # wheel-slip random walk on x, y [m^2/s] and yaw [rad^2/s]
+# Time handling.
+HISTORY_S = 0.5  # out-of-order window: measurements kept for re-application [s]
+JUMP_S = 2.0  # a stamp this far behind the history is a clock jump, not a late message [s]
+MAX_GAP_S = 1.0  # a longer silence re-initialises on the next odometry message [s]
+MAX_PREDICT_S = 1.0  # predictions extrapolate at most this far [s]
+ODOM_RESET_AFTER = 5  # consecutive gated odometry messages that mean an odometry reset
+# Gates: chi-square 99.9 % quantiles by measurement dimension.
+CHI2_999 = {1: 10.83, 2: 13.82, 3: 16.27, 4: 18.47, 5: 20.52}
+
+
+@dataclass(frozen=True)
+class EstimatedState:
+    """Estimate at ``stamp`` [s]: pose (odom frame), v [m/s], w [rad/s], cov (5x5) over x."""
+
+    pose: Pose2D
+    v: float
+    w: float
+    cov: np.ndarray
+    stamp: float
+
+
+@dataclass
+class EkfCounters:
+    """What happened to incoming messages (all counts)."""
+
+    accepted: int = 0
+    rejected: int = 0  # failed the Mahalanobis gate
+    late: int = 0  # older than the history window
+    duplicate: int = 0
+    reordered: int = 0  # out of order but inside the window: inserted and re-applied
+    invalid: int = 0  # non-finite values, or an update that would give NaN
+    uninitialised: int = 0  # IMU before the first odometry
+    resets: int = 0  # re-initialisations (first message, odometry reset, clock jump)
+    re_rejected: int = 0  # accepted once, dropped on re-application after an insertion
+
+
+@dataclass
+class _Entry:
+    stamp: float
+    kind: str
+    z: np.ndarray
+    R: np.ndarray
+    idx: tuple[int, ...]
+    x: np.ndarray = field(repr=False, default=None)  # posterior after this entry
+    P: np.ndarray = field(repr=False, default=None)
+
+
+def _wrap(a: float) -> float:
+    return (a + math.pi) % (2.0 * math.pi) - math.pi
+
+
+def _var(cov: np.ndarray | None, i: int, default_std: float) -> float:
+    """Variance from a covariance diagonal entry, or the default when missing/zero/non-finite."""
+    if cov is not None:
+        try:
+            v = float(np.asarray(cov, dtype=np.float64)[i, i])
+        except (IndexError, TypeError, ValueError):
+            v = float("nan")
+        if math.isfinite(v) and v > 0.0:
+            return max(v, MIN_VAR)
+    return default_std**2
+
+
+class OdomEKF:
+    """EKF over (x, y, yaw, v, w) in the odom frame; see the module docstring.
+
+    ``fuse_pose`` / ``fuse_twist`` choose which parts of each Odometry message are fused.
+    """
+
+    def __init__(self, *, fuse_pose: bool = True, fuse_twist: bool = True) -> None:
+        if not (fuse_pose or fuse_twist):
+            raise ValueError("OdomEKF: fuse_pose and fuse_twist cannot both be False")
+        self.fuse_pose = fuse_pose
+        self.fuse_twist = fuse_twist
+        self.counters = EkfCounters()
+        self._kf = KalmanFilter(dim_x=DIM_X, dim_z=1)  # numpy inv; see the module docstring
+        self._base_x: np.ndarray | None = None  # state before the first history entry
+        self._base_P: np.ndarray | None = None
+        self._base_t = -math.inf
+        self._entries: list[_Entry] = []
+        self._gated_in_row = 0
+        self._last_was_gated = False
+        self._I = np.eye(DIM_X)
+
+    # -- public API -------------------------------------------------------------------
+    @property
+    def initialized(self) -> bool:
+        return self._base_x is not None
+
+    def update_odom(self, msg: Odometry) -> bool:
+        """Fuse an Odometry message (odom frame, twist in base_footprint); True if accepted."""
+        try:
+            t = float(msg.header.stamp)
+            p = msg.pose
+            full = np.array([p.x, p.y, p.yaw, msg.v, msg.w], dtype=np.float64)
+        except (AttributeError, TypeError, ValueError):
+            self.counters.invalid += 1
+            return False
+        idx = (X, Y, YAW) * self.fuse_pose + (V, W) * self.fuse_twist
+        z = full[list(idx)]
+        if not (math.isfinite(t) and np.all(np.isfinite(z))):
+            self.counters.invalid += 1
+            return False
+        var = {
+            X: _var(msg.pose_covariance, 0, ODOM_POS_STD),
+            Y: _var(msg.pose_covariance, 1, ODOM_POS_STD),
+            YAW: _var(msg.pose_covariance, 2, ODOM_YAW_STD),
+            V: _var(msg.twist_covariance, 0, ODOM_V_STD),
+            W: _var(msg.twist_covariance, 2, ODOM_W_STD),
+        }
+        R = np.diag([var[i] for i in idx])
+        if YAW in idx:
+            z[idx.index(YAW)] = _wrap(z[idx.index(YAW)])
+        if not self.initialized or self._is_jump(t):
+            if not np.all(np.isfinite(full)):  # (re)initialising needs the whole message
+                self.counters.invalid += 1
+                return False
+            self._reinit(t, full, var)
+            return True
+        ok = self._insert(_Entry(t, "odom", z, R, idx))
+        if ok:
+            self._gated_in_row = 0
+        elif self._last_was_gated:
+            self._gated_in_row += 1
+            if self._gated_in_row >= ODOM_RESET_AFTER and np.all(np.isfinite(full)):
+                self._reinit(t, full, var)
+                return True
+        return ok
+
+    def update_imu(self, msg: Imu) -> bool:
+        """Fuse the IMU yaw rate ``wz`` [rad/s] (ENU); True if accepted."""
+        try:
+            t = float(msg.header.stamp)
+            wz = float(msg.wz)
+            var = max(float(msg.wz_variance), IMU_WZ_STD_MIN**2)
+        except (AttributeError, TypeError, ValueError):
+            self.counters.invalid += 1
+            return False
+        if not (math.isfinite(t) and math.isfinite(wz) and math.isfinite(var)):
+            self.counters.invalid += 1
+            return False
+        if not self.initialized:
+            self.counters.uninitialised += 1
+            return False
+        return self._insert(_Entry(t, "imu", np.array([wz]), np.array([[var]]), (W,)))
+
+    def predict_to(self, t: float) -> EstimatedState | None:
+        """The estimate extrapolated to ``t`` [s] (at most MAX_PREDICT_S ahead); None if empty.
+
+        Does not change the filter. A ``t`` before the newest measurement gives the posterior.
+        """
+        if not self.initialized:
+            return None
+        x, P, t0 = self._posterior()
+        if math.isfinite(t) and t > t0:
+            x, P = self._predicted(x, P, min(t - t0, MAX_PREDICT_S))
+            t0 = t
+        return self._as_state(x, P, t0)
+
+    def state(self, t: float | None = None) -> EstimatedState | None:
+        """The posterior (``t`` None) or its prediction to ``t`` [s]; None before any odometry."""
+        if not self.initialized:
+            return None
+        if t is None:
+            x, P, t0 = self._posterior()
+            return self._as_state(x, P, t0)
+        return self.predict_to(t)
+
+    @property
+    def stamp(self) -> float:
+        """Stamp [s] of the newest fused measurement (-inf before any)."""
+        return self._posterior()[2] if self.initialized else -math.inf
+
+    # -- internals --------------------------------------------------------------------
+    def _posterior(self) -> tuple[np.ndarray, np.ndarray, float]:
+        if self._entries:
+            e = self._entries[-1]
+            return e.x, e.P, e.stamp
+        return self._base_x, self._base_P, self._base_t
+
+    def _is_jump(self, t: float) -> bool:
+        newest = self._posterior()[2]
+        return t < self._base_t - JUMP_S or t > newest + MAX_GAP_S
+
+    def _reinit(self, t: float, full: np.ndarray, var: dict[int, float]) -> None:
+        x = full.copy()
+        x[YAW] = _wrap(x[YAW])
+        if not self.fuse_pose and self.initialized:
+            x[:3] = self._posterior()[0][:3]
+        P = np.diag([var[i] for i in range(DIM_X)])
+        self._base_x, self._base_P, self._base_t = x, P, t
+        self._entries.clear()
+        self._gated_in_row = 0
+        self.counters.resets += 1
+
+    def _predicted(self, x: np.ndarray, P: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
+        """Prior after ``dt`` [s]: filterpy's KalmanFilter predict, F and Q linearised at ``x``."""
+        kf = self._kf
+        c, s = math.cos(x[YAW]), math.sin(x[YAW])
+        F = np.eye(DIM_X)
+        F[X, YAW], F[X, V] = -x[V] * s * dt, c * dt
+        F[Y, YAW], F[Y, V] = x[V] * c * dt, s * dt
+        F[YAW, W] = dt
+        G = np.zeros((DIM_X, 2))
+        G[X, 0], G[Y, 0], G[V, 0] = 0.5 * dt * dt * c, 0.5 * dt * dt * s, dt
+        G[YAW, 1], G[W, 1] = 0.5 * dt * dt, dt
+        Q = G @ np.diag([ACCEL_STD**2, ALPHA_STD**2]) @ G.T
+        Q[X, X] += POSE_DIFFUSION * dt
+        Q[Y, Y] += POSE_DIFFUSION * dt
+        Q[YAW, YAW] += POSE_DIFFUSION * dt
+        # Exact unicycle mean f(x) through the control term: x' = F x + I (f(x) - F x).
+        fx = x.copy()
+        fx[X] += x[V] * c * dt
+        fx[Y] += x[V] * s * dt
+        fx[YAW] += x[W] * dt
+        kf.x, kf.P = x.reshape(DIM_X, 1).copy(), P.copy()
+        kf.predict(u=(fx - F @ x).reshape(DIM_X, 1), B=self._I, F=F, Q=Q)
+        xn = np.asarray(kf.x, dtype=np.float64).reshape(DIM_X).copy()
+        xn[YAW] = _wrap(xn[YAW])
+        return xn, np.asarray(kf.P, dtype=np.float64)
+
+    def _apply(self, e: _Entry, x: np.ndarray, P: np.ndarray, t0: float) -> bool:
+        """Predict (x, P) from ``t0`` to ``e.stamp``, gate and update; stores the posterior."""
+        self._last_was_gated = False
+        xp, Pp = self._predicted(x, P, min(max(e.stamp - t0, 0.0), MAX_GAP_S))
+        H = np.zeros((len(e.idx), DIM_X))
+        H[np.arange(len(e.idx)), list(e.idx)] = 1.0
+        hx = xp[list(e.idx)]
+        yres = e.z - hx
+        if YAW in e.idx:
+            k = e.idx.index(YAW)
+            yres[k] = _wrap(yres[k])
+        S = H @ Pp @ H.T + e.R
+        try:
+            d2 = float(yres @ np.linalg.solve(S, yres))
+        except np.linalg.LinAlgError:
+            d2 = math.inf
+        if not (d2 <= CHI2_999[len(e.idx)]):
+            self._last_was_gated = True
+            return False
+        kf = self._kf
+        kf.x, kf.P = xp.reshape(DIM_X, 1), Pp
+
+        # The residual is linear except for yaw: present z with its yaw unwrapped around the
+        # prior so that filterpy's z - H x is the wrapped residual.
+        z = (hx + yres).reshape(-1, 1)
+        kf.update(z, R=e.R, H=H)
+        xn = np.asarray(kf.x, dtype=np.float64).reshape(DIM_X).copy()
+        Pn = 0.5 * (kf.P + kf.P.T)
+        if not (np.all(np.isfinite(xn)) and np.all(np.isfinite(Pn))):
+            self.counters.invalid += 1
+            return False
+        xn[YAW] = _wrap(xn[YAW])
+        e.x, e.P = xn, Pn
+        return True
+
+    def _insert(self, e: _Entry) -> bool:
+        self._last_was_gated = False
+        stamps = [x.stamp for x in self._entries]
+        lo = bisect.bisect_left(stamps, e.stamp - 1e-9)
+        hi = bisect.bisect_right(stamps, e.stamp + 1e-9)
+        same = any(self._entries[j].kind == e.kind for j in range(lo, hi))
+        if same or (not self._entries and e.kind == "odom" and abs(e.stamp - self._base_t) < 1e-9):
+            self.counters.duplicate += 1
+            return False
+        if e.stamp < self._base_t:
+            self.counters.late += 1
+            return False
+        i = bisect.bisect_right(stamps, e.stamp)
+        if i > 0:
+            prev = self._entries[i - 1]
+            x, P, t0 = prev.x, prev.P, prev.stamp
+        else:
+            x, P, t0 = self._base_x, self._base_P, self._base_t
+        if not self._apply(e, x, P, t0):
+            if self._last_was_gated:
+                self.counters.rejected += 1
+            return False
+        self.counters.accepted += 1
+        tail = self._entries[i:]
+        if tail:
+            self.counters.reordered += 1
+        kept = self._entries[:i] + [e]
+        for old in tail:
+            last = kept[-1]
+            if self._apply(old, last.x, last.P, last.stamp):
+                kept.append(old)
+            else:
+                self.counters.re_rejected += 1
+        self._entries = kept
+        self._last_was_gated = False
+        self._prune()
+        return True
+
+    def _prune(self) -> None:
+        newest = self._entries[-1].stamp
+        while len(self._entries) > 1 and self._entries[0].stamp < newest - HISTORY_S:
+            e = self._entries.pop(0)
+            self._base_x, self._base_P, self._base_t = e.x, e.P, e.stamp
+
+    @staticmethod
+    def _as_state(x: np.ndarray, P: np.ndarray, t: float) -> EstimatedState:
+        return EstimatedState(
+            Pose2D(float(x[X]), float(x[Y]), float(_wrap(x[YAW]))),
+            float(x[V]),
+            float(x[W]),
+            np.array(P, dtype=np.float64, copy=True),
+            float(t),
+        )
