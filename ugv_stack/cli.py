@@ -23,6 +23,7 @@ COMMANDS = {
     "eval": "ugv_stack.commands.evaluate",
     "run": "ugv_stack.commands.onboard",
     "ground": "ugv_stack.commands.ground",
+    "link": "ugv_stack.commands.onboard_link",
     "field": "ugv_stack.commands.field",
 }
 # ``ugv-stack bench NAME``: name -> module with register(subparsers).

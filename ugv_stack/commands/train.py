@@ -31,7 +31,11 @@ def register(sub: argparse._SubParsersAction) -> None:
     src.add_argument("--generated", action="store_true", help="generated fields (default)")
     p.add_argument("--out", default="runs/train", help="output folder")
     p.add_argument("--checkpoint-every", type=int, default=100, metavar="K")
-    p.add_argument("--reward", default="paper", help="reward function by name")
+    p.add_argument(
+        "--reward",
+        default=None,
+        help="reward function by name (default: the preset's: progress for fast, paper for paper)",
+    )
     p.add_argument("--max-path-m", type=float, help="limit start-to-goal path length [m]")
     p.add_argument(
         "--save-buffer", action="store_true", help="save the replay buffer with checkpoints"

@@ -33,7 +33,7 @@ class DDPGConfig:
     learning_starts: int = 5_000  # random-action warm-up [env steps]
     updates_per_step: float = 0.5  # gradient updates per environment step
     n_envs: int = 4  # environments stepping in parallel
-    reward_scale: float = 0.01  # rewards are multiplied by this before learning
+    reward_scale: float = 0.1  # rewards are multiplied by this before learning
     grad_clip: float = 10.0  # max grad norm (0 = off)
     extra: dict = field(default_factory=dict)
 

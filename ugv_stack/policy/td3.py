@@ -10,8 +10,10 @@ Presets (see also BENCHMARKS.md):
 * ``fast`` (default) — tuned for a 2-core CPU and a one-hour budget: narrower nets (2x128, about
   400 updates/s here versus 200/s at 256 wide), batch 256 so each update sees more data, lr 1e-3
   / 1e-3 and tau 0.005 so values propagate in tens of thousands rather than millions of updates,
-  a 1M buffer, rewards scaled by 0.01 so the +2500/-2000 terminal terms do not swamp the critic,
-  and 0.5 updates per environment step with 4 environments stepping in a second process while
+  a 1M buffer, the environment's dense ``progress`` reward (10 per metre along the global path,
+  +/-100 at the end; the paper's table rewards full speed at once and heading only slowly, and
+  left the robot circling at full speed after 20 minutes here) scaled by 0.1, and 0.5 updates
+  per environment step with 4 environments stepping in a second process while
   the learner updates (sim and learner overlapped).
 """
 
@@ -45,7 +47,7 @@ class TD3Config:
     learning_starts: int = 5_000  # random-action warm-up [env steps]
     updates_per_step: float = 0.5  # gradient updates per environment step
     n_envs: int = 4  # environments stepping in parallel
-    reward_scale: float = 0.01  # rewards are multiplied by this before learning
+    reward_scale: float = 0.1  # rewards are multiplied by this before learning
     grad_clip: float = 10.0  # max grad norm (0 = off)
     extra: dict = field(default_factory=dict)
 

@@ -55,7 +55,7 @@ class TrainSpec:
     init: str | None = None
     resume: str | None = None
     checkpoint_every: int = 100
-    reward: str = "paper"
+    reward: str | None = None  # None: the preset's reward ("progress" for fast, "paper" for paper)
     max_path_m: float | None = None
     save_buffer: bool = False
     n_workers: int = 1
@@ -66,15 +66,18 @@ class TrainSpec:
 
 def make_farm_env(**kwargs: Any):
     """Environment factory for worker processes (imports the simulator there)."""
-    from sim.env import FarmNavEnv
-
     import sim  # noqa: F401  (registers the environment)
+    from sim.env import FarmNavEnv
 
     return FarmNavEnv(**kwargs)
 
 
+PRESET_REWARD = {"fast": "progress", "paper": "paper"}
+
+
 def farm_env_kwargs(spec: TrainSpec) -> dict:
-    kw: dict[str, Any] = {"mode": spec.mode, "reward": spec.reward}
+    reward = spec.reward or PRESET_REWARD.get(spec.preset, "paper")
+    kw: dict[str, Any] = {"mode": spec.mode, "reward": reward}
     if spec.field:
         kw["field"] = spec.field
     else:
