@@ -69,12 +69,14 @@ def astar(
     goal: tuple[float, float],
     prefer_clear_m: float = 0.35,
     snap_m: float = 0.3,
+    extra_cost: np.ndarray | None = None,
 ) -> np.ndarray | None:
     """Shortest 8-connected path [m] from ``start`` to ``goal`` as (n, 2), or None.
 
     Cells closer than ``prefer_clear_m`` to a surface cost a little more, so paths keep to lane
     centres. Start and goal in blocked cells snap to the nearest free cell within ``snap_m``
-    (the path then ends at that cell's centre, never inside the obstacle).
+    (the path then ends at that cell's centre, never inside the obstacle). ``extra_cost`` (the
+    grid's shape, >= 0) adds a per-cell cost, e.g. to keep off people's walking lines.
     """
     s = _snap(grid, *grid.cell(*start), snap_m)
     g = _snap(grid, *grid.cell(*goal), snap_m)
@@ -82,6 +84,8 @@ def astar(
         return None
     free, clr, _res = grid.free, grid.clearance, grid.resolution
     penalty = np.where(clr < prefer_clear_m, (prefer_clear_m - clr) / prefer_clear_m * 2.0, 0.0)
+    if extra_cost is not None:
+        penalty = penalty + np.maximum(extra_cost, 0.0)
     nx, ny = free.shape
     gi, gj = g
     dist = {s: 0.0}

@@ -1,0 +1,355 @@
+"""``ugv/FarmNav-v0``: drive a TurtleBot3 Burger to a diseased plant's spray point.
+
+## Description
+A pybullet crop field (``sim.world.FarmWorld``): fence, crop rows, stones and, in ``dynamic``
+mode, people walking the headlands and alleys who do not avoid the robot. Each episode picks a
+target plant and its spray point in the lane beside it; an A* path over the field map is the
+global plan and the policy is handed the local sub-goal ``lookahead_m`` along it (the spray point
+itself once within reach). Control runs at 10 Hz (0.1 s per step); the LiDAR scans at its rate
+(5 Hz for the LDS-01, so a new scan every other step).
+
+## Action Space
+``Box(-1, 1, (2,), float32)``: a0 -> v = (a0 + 1) / 2 * 0.22 m/s, a1 -> w = a1 * 2.0 rad/s
+(``ugv_stack.policy.observation.action_to_twist``).
+
+## Observation Space
+``Box(float32)`` built by the onboard code (``clean_scan`` -> ``scan_sectors`` ->
+``build_observation``) from the simulated LaserScan; default length 44:
+
+| index | min | max | meaning (units before normalising) |
+|---|---|---|---|
+| 0..39 | 0 | 1 | sector minimum range / 3.5 m, 40 sectors over 360 deg from behind |
+| 40 | 0 | 1 | distance to the sub-goal / 3.5 m |
+| 41 | -1 | 1 | angle to the sub-goal in the robot frame / pi rad |
+| 42, 43 | -1 | 1 | previous action (a0, a1) |
+
+The goal terms use the TRUE pose (the robot runtime uses its EKF); the scan is the simulated
+sensor with noise. With sensor latency (randomisation) the scan and goal terms are those of
+``latency`` steps ago.
+
+## Rewards
+Pluggable by name (``sim.rewards.REWARDS``); default ``"paper"``, the paper's 3-D table: yaw
+-|goal_angle|, angular -a1^2, distance 2*d0/(d0+d)-1 (d: remaining path length), obstacle -20
+if the minimum scan range < 0.22 m, linear -((0.22-v)*10)^2, step -1, success +2500, failure
+-2000 on any contact. Each term is in ``info["reward_terms"]``.
+
+## Starting State
+A random free pose (>= 0.3 m from every surface, random yaw) with a path to the spray point,
+at rest. ``reset(options={"start": (x, y, yaw), "goal": (x, y), "field": FieldMap})`` fixes any.
+
+## Episode End
+Terminated on success (robot centre within 0.20 m of the spray point) or on a physical contact
+in the engine: ``collision`` (stone or fence), ``crop_contact``, ``person_contact``.
+Truncated on timeout after 2.5 * path_length / 0.22 m/s + 20 s. ``info["outcome"]`` names it
+(None while running); ``info["is_success"]``.
+
+## Arguments
+``mode`` "static" | "dynamic"; ``field`` a FieldMap, a YAML path, or None for a new generated
+field per episode (``field_seeds`` restricts the generator seeds, so train and eval can be
+disjoint); ``lidar`` (LidarConfig); ``layout`` (ObservationLayout); ``reward`` (name);
+``randomize`` (DomainRandomization or None); ``max_path_m`` (cap on the start-to-goal path
+length, for curricula); ``lookahead_m``; ``uneven_ground``; ``render_mode`` "rgb_array" (a
+top-down picture) or "human" (pybullet GUI).
+
+## Version History
+* v0: first version.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from collections import deque
+from collections.abc import Sequence
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+from sim.goals import PathTracker, Task, sample_task
+from sim.lidar import LDS01, LidarConfig
+from sim.randomization import DomainRandomization
+from sim.rewards import FAILURES, StepState, get_reward
+from sim.world import ContactEvent, FarmWorld
+from ugv_stack.field import FieldMap, load_field
+from ugv_stack.fieldgen import generate_field
+from ugv_stack.messages import Pose2D, Scan
+from ugv_stack.perception.scan import clean_scan, scan_sectors
+from ugv_stack.planning import Grid, build_grid
+from ugv_stack.policy.observation import (
+    ObservationLayout,
+    action_to_twist,
+    build_observation,
+    goal_in_robot_frame,
+)
+
+CONTROL_DT = 0.1  # control period [s]
+SUCCESS_RADIUS_M = 0.20  # robot centre to spray point [m]
+OBSTACLE_RANGE_M = 0.22  # obstacle penalty below this scan range [m]
+TIME_LIMIT_SLACK_S = 20.0  # [s] added to 2.5 * path_length / v_max
+CONTACT_OUTCOME = {"plant": "crop_contact", "person": "person_contact"}  # others: collision
+OUTCOME_ORDER = ("person_contact", "crop_contact", "collision")  # most serious first
+DEFAULT_LAYOUT = ObservationLayout()
+FIELD_CACHE_SIZE = 64
+
+
+class FarmNavEnv(gym.Env):
+    """See the module docstring (Gymnasium sections)."""
+
+    metadata = {"render_modes": ["rgb_array", "human"], "render_fps": 10}
+
+    def __init__(
+        self,
+        mode: str = "static",
+        field: FieldMap | str | os.PathLike | None = None,
+        field_seeds: Sequence[int] | None = None,
+        lidar: LidarConfig = LDS01,
+        layout: ObservationLayout = DEFAULT_LAYOUT,
+        reward: str = "paper",
+        randomize: DomainRandomization | None = None,
+        max_path_m: float | None = None,
+        lookahead_m: float = 1.0,
+        uneven_ground: bool = False,
+        render_mode: str | None = None,
+    ) -> None:
+        if mode not in ("static", "dynamic"):
+            raise ValueError(f"mode must be 'static' or 'dynamic', got {mode!r}")
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(f"render_mode must be one of {self.metadata['render_modes']}")
+        self.mode = mode
+        self._fixed_field = load_field(field) if isinstance(field, (str, os.PathLike)) else field
+        self.field_seeds = None if field_seeds is None else [int(s) for s in field_seeds]
+        if self.field_seeds is not None and not self.field_seeds:
+            raise ValueError("field_seeds: need at least one seed")
+        self.lidar = lidar
+        self.layout = layout
+        self.reward_name = reward
+        self._reward = get_reward(reward)
+        self.randomize = randomize
+        self.max_path_m = max_path_m
+        self.lookahead_m = float(lookahead_m)
+        self.uneven_ground = uneven_ground
+        self.render_mode = render_mode
+        self.action_space = gym.spaces.Box(-1.0, 1.0, (2,), np.float32)
+        n = layout.n_sectors
+        low = np.concatenate([np.zeros(n), [0.0, -1.0], [-1.0, -1.0] if layout.prev_action else []])
+        high = np.concatenate([np.ones(n), [1.0, 1.0], [1.0, 1.0] if layout.prev_action else []])
+        self.observation_space = gym.spaces.Box(
+            low.astype(np.float32), high.astype(np.float32), dtype=np.float32
+        )
+        self.world: FarmWorld | None = None
+        self._grids: dict[int, tuple[FieldMap, Grid]] = {}
+        self._fields: dict[int, FieldMap] = {}
+        self.field: FieldMap | None = None
+        self.task: Task | None = None
+
+    # -- episode ----------------------------------------------------------------------------
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[np.ndarray, dict]:
+        super().reset(seed=seed)
+        opts = options or {}
+        rng = self.np_random
+        fm = opts.get("field") or self._fixed_field
+        if fm is None:
+            if self.field_seeds is not None:
+                fseed = self.field_seeds[int(rng.integers(len(self.field_seeds)))]
+            else:
+                fseed = int(rng.integers(2**31 - 1))
+            fm = self._generated(fseed)
+        world_seed = int(rng.integers(2**63 - 1))
+        grid = self._grid(fm)
+        start = opts.get("start")
+        start_pose = None if start is None else Pose2D(*(float(v) for v in start))
+        goal = opts.get("goal")
+        goal = None if goal is None else (float(goal[0]), float(goal[1]))
+        self.task = sample_task(
+            fm, grid, rng, max_path_m=self.max_path_m, start=start_pose, goal=goal
+        )
+        if self.world is None:
+            self.world = FarmWorld(
+                fm,
+                seed=world_seed,
+                mode=self.mode,
+                lidar=self.lidar,
+                randomize=self.randomize,
+                uneven_ground=self.uneven_ground,
+                gui=self.render_mode == "human",
+            )
+        elif self.world.field is not fm:
+            self.world.set_field(fm)
+        self.field = fm
+        w = self.world
+        w.reset(self.task.start, seed=world_seed)
+        for _ in range(10):  # do not start inside a walking person
+            if start_pose is not None or self._person_clearance(self.task.start) > 0.5:
+                break
+            w.reset(self.task.start)
+        self._tracker = PathTracker(self.task.path, self.lookahead_m)
+        self._d0 = self._tracker.remaining(self.task.start.x, self.task.start.y)
+        self._d = self._d0
+        self._steps = 0
+        limit_s = 2.5 * self.task.path_length_m / 0.22 + TIME_LIMIT_SLACK_S
+        self._max_steps = int(math.ceil(limit_s / CONTROL_DT - 1e-9))
+        self._prev_action = np.zeros(2)
+        self._travelled = 0.0
+        self._last_xy = (self.task.start.x, self.task.start.y)
+        self._min_person = self._person_clearance(self.task.start)
+        self._scan_every = max(1, int(round(1.0 / (self.lidar.rate_hz * CONTROL_DT))))
+        self._latency = w.dr.latency_steps
+        self._scan = w.scan(w.time)
+        self._sectors: np.ndarray | None = None
+        self._sensor_hist: deque = deque(maxlen=self._latency + 1)
+        self.trajectory: list[tuple[float, float, float]] = [
+            (self.task.start.x, self.task.start.y, self.task.start.yaw)
+        ]
+        self.contacts: list[ContactEvent] = []
+        obs, info = self._observe(None, {})
+        return obs, info
+
+    def step(self, action) -> tuple[np.ndarray, float, bool, bool, dict]:
+        assert self.world is not None and self.task is not None, "call reset() first"
+        a = np.asarray(action, dtype=np.float64).reshape(2)
+        a = np.clip(np.where(np.isfinite(a), a, 0.0), -1.0, 1.0)
+        v, w_cmd = action_to_twist(a, self.layout)
+        events = self.world.step(v, w_cmd, CONTROL_DT)
+        self.contacts.extend(events)
+        self._steps += 1
+        if self._steps % self._scan_every == 0:
+            self._scan = self.world.scan(self.world.time)
+            self._sectors = None
+        pose = self.world.true_pose()
+        self._travelled += math.hypot(pose.x - self._last_xy[0], pose.y - self._last_xy[1])
+        self._last_xy = (pose.x, pose.y)
+        self.trajectory.append((pose.x, pose.y, pose.yaw))
+        self._min_person = min(self._min_person, self._person_clearance(pose))
+        d_prev = self._d
+        self._d = self._tracker.remaining(pose.x, pose.y)
+        outcome = self._outcome(events, pose)
+        terminated = outcome is not None
+        truncated = False
+        if not terminated and self._steps >= self._max_steps:
+            outcome, truncated = "timeout", True
+        obs, info = self._observe(outcome, {})
+        state = StepState(
+            goal_angle=info["_goal_angle_now"],
+            action=(float(a[0]), float(a[1])),
+            v=v,
+            d=self._d,
+            d_prev=d_prev,
+            d0=self._d0,
+            min_range=info["_min_range_now"],
+            outcome=outcome,
+        )
+        terms = self._reward(state)
+        info["reward_terms"] = terms
+        del info["_goal_angle_now"], info["_min_range_now"]
+        self._prev_action = a
+        return obs, float(sum(terms.values())), terminated, truncated, info
+
+    # -- helpers ----------------------------------------------------------------------------
+    def _observe(self, outcome: str | None, info: dict) -> tuple[np.ndarray, dict]:
+        w, task = self.world, self.task
+        pose = w.true_pose()
+        sub = self._tracker.subgoal(pose.x, pose.y, task.goal)
+        dist, ang = goal_in_robot_frame(pose, sub)
+        if self._sectors is None:
+            self._sectors = self.sectors(self._scan)
+        sectors = self._sectors
+        self._sensor_hist.append((sectors, dist, ang))
+        s_obs, d_obs, a_obs = self._sensor_hist[0]  # latency: the oldest kept reading
+        obs = build_observation(self.layout, s_obs, d_obs, a_obs, self._prev_action)
+        gd = math.hypot(task.goal[0] - pose.x, task.goal[1] - pose.y)
+        info.update(
+            outcome=outcome,
+            is_success=outcome == "success",
+            reward_terms={},
+            pose=(pose.x, pose.y, pose.yaw),
+            goal=task.goal,
+            subgoal=sub,
+            crop_id=task.crop_id,
+            goal_distance_m=gd,
+            remaining_path_m=self._d,
+            path_length_m=task.path_length_m,
+            travelled_m=self._travelled,
+            min_person_dist_m=self._min_person,
+            time_s=w.time,
+            steps=self._steps,
+            contacts=[e.kind for e in self.contacts],
+            latency_steps=self._latency,
+            field_name=self.field.name,
+            _goal_angle_now=ang,
+            _min_range_now=float(sectors.min()) if len(sectors) else math.inf,
+        )
+        return obs, info
+
+    def sectors(self, scan: Scan) -> np.ndarray:
+        """Sector minima [m] of ``scan`` exactly as the onboard runtime computes them."""
+        lay = self.layout
+        return scan_sectors(clean_scan(scan), lay.n_sectors, lay.fov_rad).minima
+
+    def _outcome(self, events: list[ContactEvent], pose: Pose2D) -> str | None:
+        if events:
+            kinds = {CONTACT_OUTCOME.get(e.kind, "collision") for e in events}
+            return next(o for o in OUTCOME_ORDER if o in kinds)
+        g = self.task.goal
+        if math.hypot(g[0] - pose.x, g[1] - pose.y) <= SUCCESS_RADIUS_M:
+            return "success"
+        return None
+
+    def _person_clearance(self, pose: Pose2D) -> float:
+        """Robot centre to the nearest person's body surface [m] (inf without people)."""
+        if self.world is None or not len(self.world.walkers):
+            return math.inf
+        q = self.world.people_positions()
+        d = np.hypot(q[:, 0] - pose.x, q[:, 1] - pose.y) - self.world.walkers.radii
+        return float(d.min())
+
+    def _generated(self, fseed: int) -> FieldMap:
+        fm = self._fields.get(fseed)
+        if fm is None:
+            if len(self._fields) >= FIELD_CACHE_SIZE:
+                self._fields.pop(next(iter(self._fields)))
+            fm = generate_field(fseed)
+            self._fields[fseed] = fm
+        return fm
+
+    def _grid(self, fm: FieldMap) -> Grid:
+        entry = self._grids.get(id(fm))
+        if entry is None or entry[0] is not fm:
+            if len(self._grids) >= FIELD_CACHE_SIZE + 2:
+                self._grids.pop(next(iter(self._grids)))
+            entry = (fm, build_grid(fm))  # keeps fm alive, so its id stays unique
+            self._grids[id(fm)] = entry
+        return entry[1]
+
+    @property
+    def global_path(self) -> np.ndarray | None:
+        """The episode's A* path (n, 2) [m] from the start to the spray point."""
+        return None if self.task is None else self.task.path
+
+    @property
+    def last_scan(self) -> Scan | None:
+        """The latest simulated LaserScan (what the observation was built from)."""
+        return getattr(self, "_scan", None)
+
+    def render(self):
+        if self.render_mode != "rgb_array" or self.world is None:
+            return None
+        from sim.render import top_down_rgb
+
+        return top_down_rgb(
+            self.field,
+            trajectory=np.array(self.trajectory),
+            people=self.world.people_positions(),
+            goal=self.task.goal,
+            global_path=self.task.path,
+        )
+
+    def close(self) -> None:
+        if self.world is not None:
+            self.world.close()
+            self.world = None
+
+    # Outcomes that end an episode as failures (for callers).
+    FAILURES = FAILURES

@@ -1,0 +1,87 @@
+"""Reward functions by name. Each maps a :class:`StepState` to named terms; the reward is their sum.
+
+``paper`` is the paper's 3-D table (= tomasvr/turtlebot3_drlnav reward "A"):
+
+=========  ===========================================  ===========================
+term       value                                        quantity
+=========  ===========================================  ===========================
+yaw        -|goal_angle|                                angle to the sub-goal [rad]
+angular    -a1^2                                        normalised turn action [-1, 1]
+distance   2 * d0 / (d0 + d) - 1                        remaining path length d [m]
+obstacle   -20 if min_range < 0.22 m                    minimum scan range [m]
+linear     -((0.22 - v) * 10)^2                         forward speed v [m/s]
+step       -1
+success    +2500 on success
+failure    -2000 on any contact (crop, person, stone, fence)
+=========  ===========================================  ===========================
+
+``progress`` is a denser, smaller-scale alternative: progress along the path, gentle clearance
+and turning penalties, +100 / -100 at the end.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+
+FAILURES = ("collision", "crop_contact", "person_contact")
+
+
+@dataclass(frozen=True)
+class StepState:
+    """What a reward may look at after one control step.
+
+    ``goal_angle`` [rad] to the sub-goal in the robot frame; ``action`` normalised (a0, a1);
+    ``v`` commanded forward speed [m/s]; ``d`` / ``d_prev`` / ``d0`` remaining path length now,
+    before the step and at the start [m]; ``min_range`` [m] of the latest scan; ``outcome``.
+    """
+
+    goal_angle: float
+    action: tuple[float, float]
+    v: float
+    d: float
+    d_prev: float
+    d0: float
+    min_range: float
+    outcome: str | None
+
+
+def paper(s: StepState) -> dict[str, float]:
+    """The paper's 3-D reward table (see the module docstring)."""
+    return {
+        "yaw": -abs(s.goal_angle),
+        "angular": -(s.action[1] ** 2),
+        "distance": 2.0 * s.d0 / (s.d0 + s.d) - 1.0 if s.d0 + s.d > 0 else 1.0,
+        "obstacle": -20.0 if s.min_range < 0.22 else 0.0,
+        "linear": -(((0.22 - s.v) * 10.0) ** 2),
+        "step": -1.0,
+        "success": 2500.0 if s.outcome == "success" else 0.0,
+        "failure": -2000.0 if s.outcome in FAILURES else 0.0,
+    }
+
+
+def progress(s: StepState) -> dict[str, float]:
+    """Dense progress along the global path [10 per m], small shaping terms, +/-100 at the end."""
+    return {
+        "progress": 10.0 * (s.d_prev - s.d),
+        "heading": -0.05 * abs(s.goal_angle) / math.pi,
+        "angular": -0.02 * s.action[1] ** 2,
+        "clearance": -0.5 * max(0.0, 0.3 - s.min_range) / 0.3,
+        "step": -0.02,
+        "success": 100.0 if s.outcome == "success" else 0.0,
+        "failure": -100.0 if s.outcome in FAILURES else 0.0,
+    }
+
+
+REWARDS: dict[str, Callable[[StepState], dict[str, float]]] = {
+    "paper": paper,
+    "progress": progress,
+}
+
+
+def get_reward(name: str) -> Callable[[StepState], dict[str, float]]:
+    try:
+        return REWARDS[name]
+    except KeyError:
+        raise ValueError(f"unknown reward {name!r}; choose one of {sorted(REWARDS)}") from None
