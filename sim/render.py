@@ -25,6 +25,8 @@ def _figure(
     title: str = "",
     people: np.ndarray | None = None,
     dpi: int = 100,
+    markers: dict[str, np.ndarray] | None = None,
+    goals: Sequence[tuple[float, float, str]] | None = None,
 ):
     from matplotlib.figure import Figure  # no pyplot: no GUI backend, thread-safe
     from matplotlib.patches import Circle, Rectangle
@@ -66,6 +68,27 @@ def _figure(
     for x, y, label in events or []:
         ax.plot(x, y, "X", color="black", ms=9)
         ax.annotate(label, (x, y), textcoords="offset points", xytext=(5, 5), fontsize=8)
+    for x, y, label in goals or []:
+        ax.plot(x, y, "*", color="gold", mec="black", ms=13)
+        ax.annotate(label, (x, y), textcoords="offset points", xytext=(6, 4), fontsize=7)
+    if markers:
+        palette = ["tab:red", "tab:blue", "tab:purple", "tab:cyan", "tab:olive", "tab:pink", "k"]
+        for k, (label, pts) in enumerate(sorted(markers.items())):
+            pts = np.asarray(pts, dtype=float).reshape(-1, 2)
+            if len(pts):
+                ax.scatter(
+                    pts[:, 0],
+                    pts[:, 1],
+                    s=14,
+                    marker="x",
+                    lw=1.0,
+                    color=palette[k % len(palette)],
+                    label=f"{label} ({len(pts)})",
+                    zorder=5,
+                )
+        ax.legend(
+            fontsize=7, loc="upper right", framealpha=0.8, title="interventions", title_fontsize=7
+        )
     ax.set_xlim(-0.3, w + 0.3)
     ax.set_ylim(-0.3, h + 0.3)
     ax.set_aspect("equal")
@@ -85,12 +108,24 @@ def top_down_png(
     global_path: np.ndarray | None = None,
     events: Sequence[tuple[float, float, str]] | None = None,
     title: str = "",
+    markers: dict[str, np.ndarray] | None = None,
+    goals: Sequence[tuple[float, float, str]] | None = None,
 ) -> Path:
     """Write a top-down PNG; ``trajectory`` (n, >=2) [m], ``people_tracks`` one (n, 2) per
     person (or an (n, k, 2) array), ``events`` (x, y, label) markers. Returns the path."""
     out = Path(path_png)
     out.parent.mkdir(parents=True, exist_ok=True)
-    fig = _figure(field, trajectory, people_tracks, goal, global_path, events, title)
+    fig = _figure(
+        field,
+        trajectory,
+        people_tracks,
+        goal,
+        global_path,
+        events,
+        title,
+        markers=markers,
+        goals=goals,
+    )
     fig.savefig(out)
     return out
 

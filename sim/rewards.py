@@ -15,8 +15,10 @@ success    +2500 on success
 failure    -2000 on any contact (crop, person, stone, fence)
 =========  ===========================================  ===========================
 
-``progress`` is a denser, smaller-scale alternative: progress along the path, gentle clearance
-and turning penalties, +100 / -100 at the end.
+``progress`` is a denser, smaller-scale alternative: progress along the path (10 per metre),
+gentle clearance and turning penalties, -0.1 per step (so standing still until the time limit
+costs about as much as a crash: without it a run here settled on not moving), +100 / -100 at
+the end.
 """
 
 from __future__ import annotations
@@ -68,7 +70,7 @@ def progress(s: StepState) -> dict[str, float]:
         "heading": -0.05 * abs(s.goal_angle) / math.pi,
         "angular": -0.02 * s.action[1] ** 2,
         "clearance": -0.5 * max(0.0, 0.3 - s.min_range) / 0.3,
-        "step": -0.02,
+        "step": -0.1,
         "success": 100.0 if s.outcome == "success" else 0.0,
         "failure": -100.0 if s.outcome in FAILURES else 0.0,
     }

@@ -1,10 +1,11 @@
-"""Software-in-the-loop missions: the onboard :class:`~ugv_stack.runtime.Runtime` drives the
-simulated robot through messages only (:class:`~ugv_stack.bridge.sim.SimRobot`).
+"""Software-in-the-loop: the onboard :class:`~ugv_stack.runtime.Runtime` drives the simulated
+robot through messages only (:class:`~ugv_stack.bridge.sim.SimRobot`).
 
-``run_mission`` visits goals one after another and scores the result against ground truth:
-per goal the runtime's outcome and the true distance to the spray point, the path driven,
-safety interventions, the minimum distance between the robot's footprint and a person while the
-robot moved, and every physical contact (with whether the robot was moving at that moment).
+:class:`SilSession` steps robot and runtime one control tick at a time and scores against
+ground truth: the true path driven, safety interventions, the minimum distance between the
+robot's footprint and a person while the robot moved, and every physical contact (with whether
+the robot was moving then). :func:`run_mission` visits goals one after another with it; the
+onboard service (``ugv-stack run --sim``) feeds it goals from the durable queue.
 """
 
 from __future__ import annotations
@@ -12,26 +13,29 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
 from ugv_stack.bridge.sim import SimRobot
 from ugv_stack.field import PERSON_RADIUS_M, FieldMap
-from ugv_stack.messages import Goal, Pose2D
+from ugv_stack.messages import Goal, GoalStatus, Pose2D
 from ugv_stack.runtime import Runtime, RuntimeConfig, TickOutput
 
 CONTROL_DT = 0.1  # [s]
 ROBOT_RADIUS_M = 0.105  # footprint radius for person distances [m]
 MOVING_MPS = 0.02  # true speed above which the robot counts as moving [m/s]
 WARMUP_S = 0.5  # sensors flow before the first goal [s]
+CONTACT_OUTCOMES = ("person_contact", "crop_contact", "collision")
 
 
 @dataclass
 class GoalResult:
     goal_id: str
     crop_id: str
-    outcome: str  # sprayed | failed:<reason> | person_contact | crop_contact | collision
+    outcome: (
+        str  # sprayed | failed:<reason> | cancelled | person_contact | crop_contact | collision
+    )
     time_s: float
     path_m: float
     final_error_m: float  # true distance to the spray point at the end [m]
@@ -57,6 +61,169 @@ def _kind_outcome(kind: str) -> str:
     return {"plant": "crop_contact", "person": "person_contact"}.get(kind, "collision")
 
 
+class SilSession:
+    """Robot + runtime, one control tick at a time, scored against ground truth."""
+
+    def __init__(
+        self,
+        fm: FieldMap,
+        policy,
+        *,
+        start: Pose2D,
+        seed: int = 0,
+        mode: str = "dynamic",
+        supervisor: bool = True,
+        config: RuntimeConfig | None = None,
+        gui: bool = False,
+        record_stages: bool = False,
+    ) -> None:
+        cfg = config or RuntimeConfig()
+        self.cfg = replace(cfg, use_supervisor=supervisor)
+        self.fm = fm
+        self.t_wall = time.perf_counter()
+        self.robot = SimRobot(fm, seed=seed, mode=mode, gui=gui)
+        self.robot.reset(start)
+        self.runtime = Runtime(policy, fm, self.cfg)
+        for m in self.robot.advance(WARMUP_S):
+            self.runtime.handle(m)
+        self.record_stages = record_stages
+        self.traj: list[tuple[float, float]] = []
+        self.people: list[np.ndarray] = []
+        self.interventions: list[dict] = []
+        self.contacts: list[dict] = []
+        self.results: list[GoalResult] = []
+        self.goal_points: list[tuple[float, float, str]] = []  # goals started (x, y, crop_id)
+        self.stages: dict[str, list[float]] = {}
+        self.min_moving = self.min_all = math.inf
+        self.ticks = 0
+        self._seen_contacts = 0
+        self._goal: Goal | None = None
+        self._goal_t0 = 0.0
+        self._goal_path = 0.0
+        self._last = self.robot.truth()["pose"]
+        self.last_output: TickOutput | None = None
+        self.last_truth: dict | None = None
+
+    @property
+    def now(self) -> float:
+        return self.robot.now
+
+    @property
+    def goal(self) -> Goal | None:
+        return self._goal
+
+    def set_goal(self, goal: Goal) -> list[GoalStatus]:
+        """Start ``goal``; returns the runtime's status changes (``active`` or ``failed``)."""
+        self._goal, self._goal_t0, self._goal_path = goal, self.robot.world.time, 0.0
+        self.goal_points.append((goal.x, goal.y, goal.crop_id))
+        statuses = self.runtime.set_goal(goal, self.now)
+        if statuses and statuses[-1].state == "failed":
+            self._finish(f"failed:{statuses[-1].reason}")
+        return statuses
+
+    def cancel(self) -> list[GoalStatus]:
+        if self._goal is None:
+            return []
+        st = self.runtime.cancel(self._goal.goal_id, self.now)
+        self._finish("cancelled")
+        return st
+
+    def _finish(self, outcome: str) -> None:
+        g = self._goal
+        if g is None:
+            return
+        pose = self.robot.truth()["pose"]
+        self.results.append(
+            GoalResult(
+                g.goal_id,
+                g.crop_id,
+                outcome,
+                self.robot.world.time - self._goal_t0,
+                self._goal_path,
+                math.hypot(g.x - pose.x, g.y - pose.y),
+            )
+        )
+        self._goal = None
+        self.runtime.set_goal(None, self.now)
+
+    def step(
+        self, stop_on_contact: bool = False
+    ) -> tuple[TickOutput, list[GoalStatus], str | None]:
+        """One control tick. Returns the runtime's output, its status changes and, when the
+        current goal ended this tick, its outcome."""
+        rt, robot = self.runtime, self.robot
+        for m in robot.advance(CONTROL_DT):
+            rt.handle(m)
+        out = rt.tick(robot.now)
+        robot.send(out.cmd)
+        self.ticks += 1
+        truth = robot.truth()
+        pose = truth["pose"]
+        self._goal_path += math.hypot(pose.x - self._last.x, pose.y - self._last.y)
+        self._last = pose
+        self.traj.append((pose.x, pose.y))
+        ppl = np.asarray(truth["people"]).reshape(-1, 2)
+        self.people.append(ppl)
+        moving = abs(truth["twist"][0]) > MOVING_MPS
+        truth["moving"] = moving
+        if len(ppl):
+            d = float(np.min(np.hypot(ppl[:, 0] - pose.x, ppl[:, 1] - pose.y)))
+            d -= PERSON_RADIUS_M + ROBOT_RADIUS_M
+            self.min_all = min(self.min_all, d)
+            if moving:
+                self.min_moving = min(self.min_moving, d)
+        if out.decision is not None:
+            for e in out.decision.events:
+                self.interventions.append(
+                    {
+                        "rule": e.rule,
+                        "reason": e.reason,
+                        "x": pose.x,
+                        "y": pose.y,
+                        "t": robot.world.time,
+                    }
+                )
+        if self.record_stages:
+            for k, v in out.stage_us.items():
+                self.stages.setdefault(k, []).append(v)
+        outcome = None
+        for c in truth["contacts"][self._seen_contacts :]:
+            self.contacts.append(
+                {"kind": c.kind, "index": c.index, "t": c.t, "x": c.x, "y": c.y, "moving": moving}
+            )
+            if stop_on_contact and outcome is None:
+                outcome = _kind_outcome(c.kind)
+        self._seen_contacts = len(truth["contacts"])
+        for st in out.statuses:
+            if st.state == "sprayed":
+                outcome = outcome or "sprayed"
+            elif st.state == "failed":
+                outcome = outcome or f"failed:{st.reason}"
+        if outcome is not None:
+            self._finish(outcome)
+        self.last_output, self.last_truth = out, truth
+        return out, out.statuses, outcome
+
+    def result(self) -> MissionResult:
+        return MissionResult(
+            list(self.results),
+            np.asarray(self.traj).reshape(-1, 2),
+            np.asarray(self.people) if self.people else np.zeros((0, 0, 2)),
+            self.interventions,
+            self.contacts,
+            self.min_moving,
+            self.min_all,
+            self.robot.world.time,
+            time.perf_counter() - self.t_wall,
+            self.ticks,
+            self.stages,
+            dict(self.runtime.supervisor.rule_ticks),
+        )
+
+    def close(self) -> None:
+        self.robot.close()
+
+
 def run_mission(
     fm: FieldMap,
     goals: Sequence[Goal],
@@ -73,115 +240,29 @@ def run_mission(
     record_stages: bool = False,
 ) -> MissionResult:
     """Drive ``goals`` in order from ``start``; see the module docstring."""
-    cfg = config or RuntimeConfig(use_supervisor=supervisor)
-    if cfg.use_supervisor != supervisor:
-        from dataclasses import replace
-
-        cfg = replace(cfg, use_supervisor=supervisor)
-    t_wall = time.perf_counter()
-    robot = SimRobot(fm, seed=seed, mode=mode, gui=gui)
-    robot.reset(start)
-    rt = Runtime(policy, fm, cfg)
-    for m in robot.advance(WARMUP_S):
-        rt.handle(m)
-    traj, people, interventions, contacts, results = [], [], [], [], []
-    stages: dict[str, list[float]] = {}
-    min_moving = min_all = math.inf
-    seen_contacts = 0
-    ticks = 0
+    s = SilSession(
+        fm,
+        policy,
+        start=start,
+        seed=seed,
+        mode=mode,
+        supervisor=supervisor,
+        config=config,
+        gui=gui,
+        record_stages=record_stages,
+    )
     try:
         for goal in goals:
-            now = robot.now
-            t_goal = robot.world.time
-            statuses = rt.set_goal(goal, now)
-            path_m = 0.0
-            last = robot.truth()["pose"]
-            outcome = None
-            if statuses and statuses[-1].state == "failed":
-                outcome = f"failed:{statuses[-1].reason}"
+            s.set_goal(goal)
+            outcome = None if s.goal is not None else s.results[-1].outcome
             while outcome is None:
-                for m in robot.advance(CONTROL_DT):
-                    rt.handle(m)
-                out = rt.tick(robot.now)
-                robot.send(out.cmd)
-                ticks += 1
-                truth = robot.truth()
-                pose = truth["pose"]
-                path_m += math.hypot(pose.x - last.x, pose.y - last.y)
-                last = pose
-                traj.append((pose.x, pose.y))
-                ppl = np.asarray(truth["people"]).reshape(-1, 2)
-                people.append(ppl)
-                moving = abs(truth["twist"][0]) > MOVING_MPS
-                if len(ppl):
-                    d = float(np.min(np.hypot(ppl[:, 0] - pose.x, ppl[:, 1] - pose.y)))
-                    d -= PERSON_RADIUS_M + ROBOT_RADIUS_M
-                    min_all = min(min_all, d)
-                    if moving:
-                        min_moving = min(min_moving, d)
-                if out.decision is not None:
-                    for e in out.decision.events:
-                        interventions.append(
-                            {
-                                "rule": e.rule,
-                                "reason": e.reason,
-                                "x": pose.x,
-                                "y": pose.y,
-                                "t": robot.world.time,
-                            }
-                        )
-                if record_stages:
-                    for k, v in out.stage_us.items():
-                        stages.setdefault(k, []).append(v)
-                new = truth["contacts"][seen_contacts:]
-                seen_contacts = len(truth["contacts"])
-                for c in new:
-                    contacts.append(
-                        {
-                            "kind": c.kind,
-                            "index": c.index,
-                            "t": c.t,
-                            "x": c.x,
-                            "y": c.y,
-                            "moving": moving,
-                        }
-                    )
-                    if stop_on_contact:
-                        outcome = _kind_outcome(c.kind)
-                for st in out.statuses:
-                    if st.state == "sprayed":
-                        outcome = "sprayed"
-                    elif st.state == "failed":
-                        outcome = f"failed:{st.reason}"
+                out, _, outcome = s.step(stop_on_contact)
                 if on_tick is not None:
-                    on_tick(out, {"goal": goal, "truth": truth, "moving": moving})
-            pose = robot.truth()["pose"]
-            results.append(
-                GoalResult(
-                    goal.goal_id,
-                    goal.crop_id,
-                    outcome,
-                    robot.world.time - t_goal,
-                    path_m,
-                    math.hypot(goal.x - pose.x, goal.y - pose.y),
-                )
-            )
-            rt.set_goal(None, robot.now)
-            if stop_on_contact and outcome in ("person_contact", "crop_contact", "collision"):
+                    on_tick(
+                        out, {"goal": goal, "truth": s.last_truth, "moving": s.last_truth["moving"]}
+                    )
+            if stop_on_contact and outcome in CONTACT_OUTCOMES:
                 break
-        return MissionResult(
-            results,
-            np.asarray(traj).reshape(-1, 2),
-            np.asarray(people) if people else np.zeros((0, 0, 2)),
-            interventions,
-            contacts,
-            min_moving,
-            min_all,
-            robot.world.time,
-            time.perf_counter() - t_wall,
-            ticks,
-            stages,
-            dict(rt.supervisor.rule_ticks),
-        )
+        return s.result()
     finally:
-        robot.close()
+        s.close()

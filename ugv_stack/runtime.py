@@ -12,6 +12,9 @@ Stages (each small and testable alone):
 3. decide — the global path (A* on the field grid) gives the sub-goal ``lookahead_m`` ahead;
    :func:`~ugv_stack.policy.observation.build_observation` and the ONNX policy give (v, w).
 4. shield — :class:`~ugv_stack.safety.supervisor.SafetySupervisor` returns the safe command.
+   Before entering one of the people's walkways of the map (their walking lines, +/- 0.55 m)
+   the loop holds while a tracked person is within ``yield_radius_m``: it yields outside the
+   walkway instead of being stopped inside it by the supervisor.
 5. act — the goal's state machine: active -> reached -> (spray ``spray_s``) -> sprayed, or
    failed with a reason (no path, time limit, goal inside a plant's clearance).
 
@@ -65,6 +68,10 @@ class RuntimeConfig:
     scan_max_range_m: float = 3.5  # usable LiDAR range [m]
     scan_far_is_free: bool = False  # returns beyond the driver's range_max count as free
     use_supervisor: bool = True  # False only for benchmarks (side by side)
+    walkway_half_width_m: float = 0.55  # people's walking lines from the map, +/- this [m]
+    walkway_cost: float = 3.0  # extra A* cost per walkway cell (cross them short)
+    yield_radius_m: float = 2.5  # hold before entering a walkway with a person this close [m]
+    yield_lookahead_m: float = 0.7  # how far ahead along the path a walkway entry counts [m]
 
 
 @dataclass
@@ -93,6 +100,23 @@ class TickOutput:
     stage_us: dict[str, float] = field(default_factory=dict)
 
 
+def walkway_mask(fm: FieldMap, grid: Grid, half_width: float) -> np.ndarray:
+    """Grid cells within ``half_width`` [m] of any person's walking line in the field map."""
+    nx, ny = grid.free.shape
+    xs = (np.arange(nx) + 0.5) * grid.resolution
+    ys = (np.arange(ny) + 0.5) * grid.resolution
+    gx, gy = np.meshgrid(xs, ys, indexing="ij")
+    pts = np.column_stack([gx.ravel(), gy.ravel()])
+    mask = np.zeros(len(pts), bool)
+    for person in fm.people:
+        poly = person.polyline()
+        for a, b in zip(poly[:-1], poly[1:], strict=True):
+            ab = b - a
+            t = np.clip(((pts - a) @ ab) / max(float(ab @ ab), 1e-12), 0.0, 1.0)
+            mask |= np.linalg.norm(pts - (a + t[:, None] * ab), axis=1) < half_width
+    return mask.reshape(nx, ny)
+
+
 class Runtime:
     """The onboard loop; see the module docstring."""
 
@@ -113,6 +137,9 @@ class Runtime:
         self.map_from_odom = map_from_odom
         self.clock = clock  # only for measuring the loop's own duration
         self.grid: Grid = build_grid(field_map)
+        self.walkway = walkway_mask(field_map, self.grid, config.walkway_half_width_m)
+        self._path_cost = np.where(self.walkway, config.walkway_cost, 0.0)
+        self.yields = 0  # ticks spent yielding at a walkway
         self.ekf = OdomEKF()
         self.tracker = PeopleTracker(field_map)
         self.clean: CleanScan | None = None
@@ -184,7 +211,7 @@ class Runtime:
         if st is None:
             return [GoalStatus(goal.goal_id, "failed", now, "no_odometry")]
         pose = self._to_map(st.pose)
-        path = astar(self.grid, (pose.x, pose.y), (goal.x, goal.y), snap_m=0.3)
+        path = self._plan(pose, goal)
         if path is None:
             return [GoalStatus(goal.goal_id, "failed", now, "no_path")]
         if np.hypot(*(path[-1] - [goal.x, goal.y])) > self.cfg.goal_tolerance_m:
@@ -194,6 +221,29 @@ class Runtime:
         self.goal = GoalProgress(goal, path, length, now, now + limit, last_xy=(pose.x, pose.y))
         self.supervisor.reset()
         return [GoalStatus(goal.goal_id, "active", now)]
+
+    def _plan(self, pose: Pose2D, goal: Goal) -> np.ndarray | None:
+        return astar(
+            self.grid, (pose.x, pose.y), (goal.x, goal.y), snap_m=0.3, extra_cost=self._path_cost
+        )
+
+    def _in_walkway(self, x: float, y: float) -> bool:
+        return bool(self.walkway[self.grid.cell(x, y)])
+
+    def _must_yield(self, pose: Pose2D, g: GoalProgress, tracks) -> bool:
+        """Hold outside a people's walkway while a tracked person is near (do not stop in it)."""
+        if not tracks or self._in_walkway(pose.x, pose.y):
+            return False
+        r = self.cfg.yield_radius_m
+        if not any(math.hypot(t.position[0] - pose.x, t.position[1] - pose.y) < r for t in tracks):
+            return False
+        ahead = g.path[g.progress : g.progress + 12]
+        d = np.hypot(ahead[:, 0] - pose.x, ahead[:, 1] - pose.y)
+        return any(
+            self._in_walkway(x, y)
+            for (x, y), di in zip(ahead, d, strict=True)
+            if di <= self.cfg.yield_lookahead_m
+        )
 
     def cancel(self, goal_id: str, now: float) -> list[GoalStatus]:
         if self.goal is not None and self.goal.goal.goal_id == goal_id:
@@ -237,7 +287,7 @@ class Runtime:
             t = self.clock()
             d_path = np.min(np.hypot(g.path[:, 0] - pose.x, g.path[:, 1] - pose.y))
             if d_path > self.cfg.replan_m:
-                new = astar(self.grid, (pose.x, pose.y), (g.goal.x, g.goal.y), snap_m=0.3)
+                new = self._plan(pose, g.goal)
                 if new is not None:
                     g.path, g.progress = new, 0
             carrot, g.progress = lookahead_point(
@@ -251,6 +301,9 @@ class Runtime:
             stages["observe_us"] = (self.clock() - t) * 1e6
             t = self.clock()
             v, w = self.policy(obs)
+            if self._must_yield(pose, g, tracks):
+                self.yields += 1
+                v, w = 0.0, 0.0
             policy_cmd = Twist(v, w, now)
             stages["policy_us"] = (self.clock() - t) * 1e6
         t = self.clock()
