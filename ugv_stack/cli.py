@@ -31,6 +31,8 @@ BENCHES = {
     "sim": "ugv_stack.commands.bench_sim",
     "runtime": "ugv_stack.commands.bench_runtime",
     "link": "ugv_stack.commands.bench_link",
+    "sil": "ugv_stack.commands.bench_sil",
+    "sb3": "ugv_stack.commands.bench_sb3",
 }
 
 

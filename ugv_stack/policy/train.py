@@ -280,9 +280,16 @@ class Trainer:
         return s.minutes is not None and wall_s - self.wall_prev >= s.minutes * 60
 
     # -- the loop -----------------------------------------------------------------------------
-    def run(self) -> Path:
+    def run(self, on_step: Callable[[Trainer, float], bool | None] | None = None) -> Path:
+        """Train until the budget is spent; returns the last checkpoint's path.
+
+        ``on_step(trainer, wall_s)``, if given, runs after every vector step with the training
+        wall time [s]; time spent inside it (an evaluation, say) is excluded from the wall clock
+        and the ``minutes`` budget, and returning True ends the run.
+        """
         cfg, spec = self.cfg, self.spec
         t0 = time.monotonic()
+        paused = 0.0  # [s] spent in on_step, not training
         bar = None
         if self.progress:
             from tqdm import tqdm
@@ -296,7 +303,7 @@ class Trainer:
         last_ck = None
         steps_this_run = 0
         try:
-            while not self._done(self.wall_prev + time.monotonic() - t0, steps_this_run):
+            while not self._done(self.wall_prev + time.monotonic() - t0 - paused, steps_this_run):
                 warm = self.buffer.size < cfg.learning_starts
                 if warm and not self.init_weights:
                     act = self.rng.uniform(-1, 1, size=(len(obs), self.n_act)).astype(np.float32)
@@ -318,7 +325,7 @@ class Trainer:
                 for i, summary in episodes:
                     self.noise.reset(i)
                     self.episode += 1
-                    wall = self.wall_prev + time.monotonic() - t0
+                    wall = self.wall_prev + time.monotonic() - t0 - paused
                     row = dict(
                         summary,
                         episode=self.episode,
@@ -340,10 +347,16 @@ class Trainer:
                         last_ck = self.checkpoint(wall)
                     if self._done(wall, steps_this_run):
                         break
+                if on_step is not None:
+                    h0 = time.monotonic()
+                    stop = on_step(self, self.wall_prev + h0 - t0 - paused)
+                    paused += time.monotonic() - h0
+                    if stop:
+                        break
         except KeyboardInterrupt:
             print("\ninterrupted: writing a checkpoint", file=sys.stderr)
         finally:
-            wall = self.wall_prev + time.monotonic() - t0
+            wall = self.wall_prev + time.monotonic() - t0 - paused
             last_ck = self.checkpoint(wall)
             self.envs.close()
             if bar is not None:
