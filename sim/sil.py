@@ -24,7 +24,7 @@ from ugv_stack.runtime import Runtime, RuntimeConfig, TickOutput
 
 CONTROL_DT = 0.1  # [s]
 ROBOT_RADIUS_M = 0.105  # footprint radius for person distances [m]
-MOVING_MPS = 0.02  # true speed above which the robot counts as moving [m/s]
+MOVING_MPS = 0.02  # commanded speed above half of this counts as the robot moving [m/s]
 WARMUP_S = 0.5  # sensors flow before the first goal [s]
 CONTACT_OUTCOMES = ("person_contact", "crop_contact", "collision")
 
@@ -101,6 +101,7 @@ class SilSession:
         self._goal_t0 = 0.0
         self._goal_path = 0.0
         self._last = self.robot.truth()["pose"]
+        self._cmd_v = 0.0
         self.last_output: TickOutput | None = None
         self.last_truth: dict | None = None
 
@@ -152,10 +153,14 @@ class SilSession:
         """One control tick. Returns the runtime's output, its status changes and, when the
         current goal ended this tick, its outcome."""
         rt, robot = self.runtime, self.robot
+        # The robot "moves" during this period if the command it is driving with does: being
+        # pushed by a person who walks into a stopped robot is not the robot moving.
+        moving = abs(self._cmd_v) > MOVING_MPS / 2
         for m in robot.advance(CONTROL_DT):
             rt.handle(m)
         out = rt.tick(robot.now)
         robot.send(out.cmd)
+        self._cmd_v = out.cmd.v
         self.ticks += 1
         truth = robot.truth()
         pose = truth["pose"]
@@ -164,7 +169,6 @@ class SilSession:
         self.traj.append((pose.x, pose.y))
         ppl = np.asarray(truth["people"]).reshape(-1, 2)
         self.people.append(ppl)
-        moving = abs(truth["twist"][0]) > MOVING_MPS
         truth["moving"] = moving
         if len(ppl):
             d = float(np.min(np.hypot(ppl[:, 0] - pose.x, ppl[:, 1] - pose.y)))
@@ -172,17 +176,16 @@ class SilSession:
             self.min_all = min(self.min_all, d)
             if moving:
                 self.min_moving = min(self.min_moving, d)
-        if out.decision is not None:
-            for e in out.decision.events:
-                self.interventions.append(
-                    {
-                        "rule": e.rule,
-                        "reason": e.reason,
-                        "x": pose.x,
-                        "y": pose.y,
-                        "t": robot.world.time,
-                    }
-                )
+        for e in out.events:  # the runtime's interventions (idle standstill is not one)
+            self.interventions.append(
+                {
+                    "rule": e.rule,
+                    "reason": e.reason,
+                    "x": pose.x,
+                    "y": pose.y,
+                    "t": robot.world.time,
+                }
+            )
         if self.record_stages:
             for k, v in out.stage_us.items():
                 self.stages.setdefault(k, []).append(v)

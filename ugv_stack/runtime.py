@@ -16,7 +16,12 @@ Stages (each small and testable alone):
    the loop holds while a tracked person is within ``yield_radius_m``: it yields outside the
    walkway instead of being stopped inside it by the supervisor.
 5. act — the goal's state machine: active -> reached -> (spray ``spray_s``) -> sprayed, or
-   failed with a reason (no path, time limit, goal inside a plant's clearance).
+   failed with a reason (no path, time limit, goal inside a plant's clearance, no odometry).
+   "reached" needs fresh odometry: a pose extrapolated past a lost odometry stream never counts.
+
+Fail closed: a malformed message is counted in ``bad_messages`` and dropped; a policy that raises
+or returns something other than two numbers gives a non-finite command, which the supervisor
+stops (without the supervisor: a zero command).
 
 Frames: the EKF runs in ``odom``; ``map_from_odom`` (Pose2D) places odom in the field frame
 (identity when the robot's odometry was started at its field pose, as in the simulator).
@@ -47,6 +52,8 @@ from ugv_stack.policy.observation import (
 from ugv_stack.safety.supervisor import SafetyInputs, SafetySupervisor
 from ugv_stack.safety.types import ActionType, Decision, Event
 
+BLOCKING_RULES = frozenset({"protective_field", "crop", "unknown_sector", "approach", "hold"})
+
 
 class Policy(Protocol):
     layout: ObservationLayout
@@ -68,10 +75,17 @@ class RuntimeConfig:
     scan_max_range_m: float = 3.5  # usable LiDAR range [m]
     scan_far_is_free: bool = False  # returns beyond the driver's range_max count as free
     use_supervisor: bool = True  # False only for benchmarks (side by side)
+    odom_lost_s: float = 2.0  # an active goal fails "no_odometry" after this long without [s]
     walkway_half_width_m: float = 0.55  # people's walking lines from the map, +/- this [m]
     walkway_cost: float = 3.0  # extra A* cost per walkway cell (cross them short)
     yield_radius_m: float = 2.5  # hold before entering a walkway with a person this close [m]
     yield_lookahead_m: float = 0.7  # how far ahead along the path a walkway entry counts [m]
+    recovery_after_s: float = 2.0  # stopped this long by an obstacle rule -> recovery [s]
+    recovery_backup_s: float = 2.0  # recovery: back up this long ... [s]
+    recovery_backup_mps: float = 0.06  # ... at this speed [m/s]
+    recovery_turn_s: float = 3.0  # then turn in place towards the path, at most this long [s]
+    max_recoveries: int = 6  # per goal; then the goal fails "blocked"
+    v_deadband_mps: float = 0.01  # policy speeds below this are a pure rotation [m/s]
 
 
 @dataclass
@@ -85,6 +99,9 @@ class GoalProgress:
     travelled_m: float = 0.0
     reached_at: float | None = None
     last_xy: tuple[float, float] | None = None
+    blocked_since: float | None = None
+    recoveries: int = 0
+    recovery: tuple[str, float] | None = None  # (phase, phase end time [s])
 
 
 @dataclass
@@ -98,6 +115,7 @@ class TickOutput:
     pose: Pose2D | None = None
     subgoal: tuple[float, float] | None = None
     stage_us: dict[str, float] = field(default_factory=dict)
+    events: list[Event] = field(default_factory=list)  # interventions that began this tick
 
 
 def walkway_mask(fm: FieldMap, grid: Grid, half_width: float) -> np.ndarray:
@@ -140,6 +158,7 @@ class Runtime:
         self.walkway = walkway_mask(field_map, self.grid, config.walkway_half_width_m)
         self._path_cost = np.where(self.walkway, config.walkway_cost, 0.0)
         self.yields = 0  # ticks spent yielding at a walkway
+        self.recoveries = 0  # recovery manoeuvres (back up, turn) started
         self.ekf = OdomEKF()
         self.tracker = PeopleTracker(field_map)
         self.clean: CleanScan | None = None
@@ -151,6 +170,7 @@ class Runtime:
         self.loop_duration = 0.0
         self.events: list[Event] = []
         self.bad_messages = 0
+        self.policy_errors = 0  # policy calls that raised or returned no (v, w) pair
         self.ticks = 0
         self.last_state: EstimatedState | None = None
         self._sense_us: dict[str, float] = {}  # message handling time since the last tick
@@ -161,23 +181,16 @@ class Runtime:
         t0 = self.clock()
         try:
             if isinstance(msg, Scan):
-                clean = clean_scan(
-                    msg,
-                    yaw_offset=self.cfg.scan_yaw_offset,
-                    max_range=self.cfg.scan_max_range_m,
-                    far_is_free=self.cfg.scan_far_is_free,
-                )
-                self.clean = clean
-                self.sectors = scan_sectors(clean, self.layout.n_sectors, self.layout.fov_rad)
-                self.scan_stamp = float(msg.header.stamp)
-                st = self.ekf.state(self.scan_stamp)
-                if st is not None:
-                    self.tracker.update(clean, self._to_map(st.pose), self.scan_stamp)
-            elif isinstance(msg, Odometry):
-                if self.ekf.update_odom(msg):
-                    self.odom_stamp = float(msg.header.stamp)
-            elif isinstance(msg, Imu):
-                self.ekf.update_imu(msg)
+                self._handle_scan(msg)
+            elif isinstance(msg, (Odometry, Imu)):
+                invalid = self.ekf.counters.invalid
+                if isinstance(msg, Odometry):
+                    if self.ekf.update_odom(msg):
+                        self.odom_stamp = float(msg.header.stamp)
+                else:
+                    self.ekf.update_imu(msg)
+                if self.ekf.counters.invalid > invalid:  # late/duplicate/gated are not malformed
+                    self.bad_messages += 1
             else:
                 self.bad_messages += 1
         except (ValueError, TypeError, IndexError, FloatingPointError, AttributeError):
@@ -185,6 +198,52 @@ class Runtime:
         dt_us = (self.clock() - t0) * 1e6
         key = "scan_us" if isinstance(msg, Scan) else "odom_imu_us"
         self._sense_us[key] = self._sense_us.get(key, 0.0) + dt_us
+
+    def _handle_scan(self, msg: Scan) -> None:
+        """Clean and reduce a scan; a malformed one raises ValueError/TypeError, changing nothing.
+
+        Malformed: a non-finite stamp or beam geometry, or ranges that are not a 1-D array of
+        real numbers. NaN or infinite *beams* are not malformed (REP-117): they are invalid or
+        free beams that :func:`clean_scan` handles (an all-NaN scan makes every sector unknown).
+        """
+        stamp = float(msg.header.stamp)
+        geometry = (msg.angle_min, msg.angle_increment, msg.range_min, msg.range_max)
+        if not all(math.isfinite(float(v)) for v in (stamp, *geometry)):
+            raise ValueError("scan stamp or beam geometry is not finite")
+        if msg.ranges is None or isinstance(msg.ranges, (str, bytes)):
+            raise TypeError("scan ranges missing")
+        ranges = np.asarray(msg.ranges)
+        if ranges.ndim != 1 or not (
+            np.issubdtype(ranges.dtype, np.floating) or np.issubdtype(ranges.dtype, np.integer)
+        ):
+            raise TypeError(f"scan ranges: expected a 1-D real array, got {ranges.dtype}")
+        clean = clean_scan(
+            msg,
+            yaw_offset=self.cfg.scan_yaw_offset,
+            max_range=self.cfg.scan_max_range_m,
+            far_is_free=self.cfg.scan_far_is_free,
+        )
+        sectors = scan_sectors(clean, self.layout.n_sectors, self.layout.fov_rad)
+        self.clean, self.sectors, self.scan_stamp = clean, sectors, stamp
+        st = self.ekf.state(stamp)
+        if st is not None:
+            self.tracker.update(clean, self._to_map(st.pose), stamp)
+
+    def _odom_fresh(self, now: float) -> bool:
+        """Odometry arrived within the supervisor's odometry timeout of ``now``."""
+        return (
+            self.odom_stamp is not None
+            and now - self.odom_stamp <= self.supervisor.config.odom_timeout
+        )
+
+    def _call_policy(self, obs: np.ndarray) -> tuple[float, float]:
+        """The policy's (v, w); NaN when it raises or returns no pair of numbers."""
+        try:
+            v, w = self.policy(obs)
+            return float(v), float(w)
+        except Exception:  # noqa: BLE001 - any policy failure becomes a stop, never a crash
+            self.policy_errors += 1
+            return math.nan, math.nan
 
     def _to_map(self, p: Pose2D) -> Pose2D:
         m = self.map_from_odom
@@ -208,7 +267,7 @@ class Runtime:
         if len(c) and float(np.min(np.hypot(c[:, 0] - goal.x, c[:, 1] - goal.y) - r)) < need:
             return [GoalStatus(goal.goal_id, "failed", now, "in_clearance")]
         st = self.ekf.state(now)
-        if st is None:
+        if st is None or not self._odom_fresh(now):
             return [GoalStatus(goal.goal_id, "failed", now, "no_odometry")]
         pose = self._to_map(st.pose)
         path = self._plan(pose, goal)
@@ -219,8 +278,28 @@ class Runtime:
         length = path_length(path)
         limit = 3.0 * length / self.layout.v_max + self.cfg.time_limit_slack_s
         self.goal = GoalProgress(goal, path, length, now, now + limit, last_xy=(pose.x, pose.y))
-        self.supervisor.reset()
+        # The supervisor's hold timers are kept: a new goal does not end a protective stop.
         return [GoalStatus(goal.goal_id, "active", now)]
+
+    def _recovery_cmd(
+        self, g: GoalProgress, pose: Pose2D, now: float
+    ) -> tuple[float, float] | None:
+        """Nav2-style recovery when obstacle rules keep the robot stopped: back up, then turn in
+        place towards the path 0.3 m ahead; the supervisor still shields both."""
+        if g.recovery is None:
+            return None
+        phase, until = g.recovery
+        if phase == "backup":
+            if now < until:
+                return (-self.cfg.recovery_backup_mps, 0.0)
+            phase, until = "turn", now + self.cfg.recovery_turn_s
+            g.recovery = (phase, until)
+        near, _ = lookahead_point(g.path, (pose.x, pose.y), 0.3, g.progress)
+        _, ang = goal_in_robot_frame(pose, (float(near[0]), float(near[1])))
+        if now >= until or abs(ang) < 0.15:
+            g.recovery = None
+            return None
+        return (0.0, max(-1.2, min(1.2, 2.0 * ang)))
 
     def _plan(self, pose: Pose2D, goal: Goal) -> np.ndarray | None:
         return astar(
@@ -268,7 +347,7 @@ class Runtime:
         policy_cmd: Twist | None = None
         subgoal = None
         g = self.goal
-        if g is not None and pose is not None:
+        if g is not None and pose is not None and self._odom_fresh(now):
             if g.last_xy is not None:
                 g.travelled_m += math.hypot(pose.x - g.last_xy[0], pose.y - g.last_xy[1])
             g.last_xy = (pose.x, pose.y)
@@ -276,12 +355,17 @@ class Runtime:
             if g.reached_at is None and dist <= self.cfg.goal_tolerance_m:
                 g.reached_at = now
                 statuses.append(GoalStatus(g.goal.goal_id, "reached", now))
+        if g is not None:
+            lost = self.odom_stamp is None or now - self.odom_stamp > self.cfg.odom_lost_s
             if g.reached_at is not None:
-                if now - g.reached_at >= self.cfg.spray_s:
+                if now - g.reached_at >= self.cfg.spray_s - 1e-6:  # stamps carry rounding
                     statuses.append(GoalStatus(g.goal.goal_id, "sprayed", now))
                     self.goal = g = None
             elif now > g.deadline:
                 statuses.append(GoalStatus(g.goal.goal_id, "failed", now, "time_limit"))
+                self.goal = g = None
+            elif lost:
+                statuses.append(GoalStatus(g.goal.goal_id, "failed", now, "no_odometry"))
                 self.goal = g = None
         if g is not None and g.reached_at is None and pose is not None and self.sectors is not None:
             t = self.clock()
@@ -300,14 +384,20 @@ class Runtime:
             obs = build_observation(self.layout, self.sectors.minima, gd, ga, self.prev_action)
             stages["observe_us"] = (self.clock() - t) * 1e6
             t = self.clock()
-            v, w = self.policy(obs)
+            v, w = self._call_policy(obs)
+            if abs(v) < self.cfg.v_deadband_mps:
+                v = 0.0
             if self._must_yield(pose, g, tracks):
                 self.yields += 1
                 v, w = 0.0, 0.0
+            rec = self._recovery_cmd(g, pose, now)
+            if rec is not None:
+                v, w = rec
             policy_cmd = Twist(v, w, now)
             stages["policy_us"] = (self.clock() - t) * 1e6
         t = self.clock()
         decision = None
+        events: list[Event] = []
         if self.cfg.use_supervisor:
             inputs = SafetyInputs(
                 state=None if st is None else EstimatedState(pose, st.v, st.w, st.cov, st.stamp),
@@ -326,9 +416,9 @@ class Runtime:
                 policy_cmd if not idle else Twist(0.0, 0.0, now), inputs, now
             )
             cmd = Twist(0.0, 0.0, now) if idle else decision.twist
-            self.events.extend(
-                e for e in decision.events if not idle or e.action != ActionType.STOP
-            )
+            # Standing still with nothing to do (no goal, spraying) is not an intervention.
+            events = [e for e in decision.events if not idle or e.action != ActionType.STOP]
+            self.events.extend(events)
         else:
             cmd = (
                 policy_cmd
@@ -336,7 +426,24 @@ class Runtime:
                 else Twist(0.0, 0.0, now)
             )
         stages["shield_us"] = (self.clock() - t) * 1e6
+        g = self.goal
+        if g is not None and policy_cmd is not None and decision is not None:
+            blocked = decision.rule in BLOCKING_RULES and decision.scale == 0.0
+            wants_motion = abs(policy_cmd.v) > 0.0 or abs(policy_cmd.w) > 0.05
+            if blocked and wants_motion and g.recovery is None:
+                g.blocked_since = now if g.blocked_since is None else g.blocked_since
+                if now - g.blocked_since >= self.cfg.recovery_after_s:
+                    if g.recoveries >= self.cfg.max_recoveries:
+                        statuses.append(GoalStatus(g.goal.goal_id, "failed", now, "blocked"))
+                        self.goal = None
+                    else:
+                        g.recoveries += 1
+                        self.recoveries += 1
+                        g.recovery = ("backup", now + self.cfg.recovery_backup_s)
+                        g.blocked_since = None
+            elif not blocked:
+                g.blocked_since = None
         self.prev_action = twist_to_action(cmd.v, cmd.w, self.layout)
         self.loop_duration = self.clock() - t_start
         stages["tick_us"] = self.loop_duration * 1e6 + stages["scan_us"] + stages["odom_imu_us"]
-        return TickOutput(cmd, policy_cmd, decision, statuses, pose, subgoal, stages)
+        return TickOutput(cmd, policy_cmd, decision, statuses, pose, subgoal, stages, events)

@@ -79,6 +79,9 @@ def load_goals_file(path: str | Path, fm, now: float | None = None) -> list[Goal
             goals.append(validate_goal(it, fm, now)[0])
         except Reject as r:
             raise UserError(f"{p}: goal {i}: {r}") from None
+        first = next(j for j, g in enumerate(goals) if g.goal_id == goals[-1].goal_id)
+        if first != len(goals) - 1:  # goal_id is the idempotency key: each goal once
+            raise UserError(f"{p}: goal {i}: goal_id {goals[-1].goal_id} repeats goal {first}")
     if not goals:
         raise UserError(f"{p}: no goals")
     # Priority first (higher first), then age, as the onboard queue orders them.

@@ -46,7 +46,6 @@ def env_kwargs(spec: EvalSpec) -> dict[str, Any]:
 def run_episodes(model: str, kw: dict, seeds: list[int], trajectories: bool = False) -> list[dict]:
     """Run one episode per seed with the ONNX policy; returns per-episode records."""
     from sim.env import FarmNavEnv
-
     from ugv_stack.policy.onnx_runner import OnnxPolicy
 
     env = FarmNavEnv(**kw)
@@ -130,8 +129,16 @@ def evaluate(spec: EvalSpec, progress: bool = True) -> dict:
     return summarise(records, spec)
 
 
+def _finite_or_none(v: float) -> float | None:
+    """JSON has no Infinity: no person seen (static mode) is None."""
+    return float(v) if math.isfinite(v) else None
+
+
 def summarise(records: list[dict], spec: EvalSpec | None = None) -> dict:
+    """Rates over ``records`` (one per episode); means over successes (None without any)."""
     n = len(records)
+    if n == 0:
+        raise ValueError("summarise: no episode records")
     rate = {o: sum(r["outcome"] == o for r in records) / n for o in OUTCOMES}
     succ = [r for r in records if r["outcome"] == "success"]
     ratios = [r["path_length_m"] / r["shortest_path_m"] for r in succ if r["shortest_path_m"] > 0]
@@ -145,7 +152,7 @@ def summarise(records: list[dict], spec: EvalSpec | None = None) -> dict:
         "mean_path_length_m": float(np.mean([r["path_length_m"] for r in succ])) if succ else None,
         "mean_time_to_goal_s": float(np.mean([r["time_s"] for r in succ])) if succ else None,
         "path_ratio": float(np.mean(ratios)) if ratios else None,
-        "min_person_dist_m": float(min(r["min_person_dist_m"] for r in records)),
+        "min_person_dist_m": _finite_or_none(min(r["min_person_dist_m"] for r in records)),
     }
     if spec is not None:
         res.update(

@@ -1,0 +1,115 @@
+"""SIL missions: the runtime drives the pybullet robot through messages only (run_mission)."""
+
+from __future__ import annotations
+
+import math
+
+from sim_fixtures import ARENA
+
+from sim.sil import run_mission
+from ugv_stack.field import field_from_dict
+from ugv_stack.messages import Goal, Pose2D
+from ugv_stack.policy.heuristic import HeadingPolicy
+from ugv_stack.runtime import RuntimeConfig
+
+# 8 m x 8 m, one person walking x = 4 m from y = 0.5 to 7.5 m and back at 0.6 m/s, straight
+# across the robot's lane y = 2 m. The walk's phase comes from the simulation seed.
+CROSSING = field_from_dict(
+    {
+        "name": "crossing",
+        "size": [8.0, 8.0],
+        "people": [{"waypoints": [[4.0, 0.5], [4.0, 7.5]], "speed": 0.6, "loop": False}],
+    }
+)
+# The runtime's own yielding at people's walkways (where it has it) switched off, so that only
+# the supervisor stands between the policy and the person.
+NO_YIELD = {
+    k: v
+    for k, v in {"yield_radius_m": 0.0, "walkway_cost": 0.0}.items()
+    if k in RuntimeConfig.__dataclass_fields__
+}
+STONE = field_from_dict(
+    {"name": "stone", "size": [6.0, 4.0], "stones": [{"center": [3.0, 2.0], "radius": 0.15}]}
+)
+
+
+def test_static_goal_straight_ahead_is_sprayed():
+    res = run_mission(
+        ARENA,
+        [Goal("g1", 3.0, 1.0, "P1")],
+        HeadingPolicy(),
+        start=Pose2D(1.8, 1.0, 0.0),
+        seed=0,
+        mode="static",
+    )
+    (g,) = res.goals
+    assert g.outcome == "sprayed" and g.final_error_m <= 0.2
+    assert 1.0 <= g.path_m <= 1.3 and g.time_s < 12.0
+    assert res.contacts == [] and res.ticks == len(res.trajectory)
+    assert res.interventions == []  # open ground; spraying is not an intervention
+    assert math.isinf(res.min_person_dist_m)  # static: nobody there
+    # The robot stopped to spray: it is where the runtime said it arrived.
+    assert abs(res.trajectory[-1][0] - res.trajectory[-5][0]) < 0.01
+
+
+def _crossing(supervisor: bool, seed: int = 0):
+    return run_mission(
+        CROSSING,
+        [Goal("g", 7.0, 2.0, "P")],
+        HeadingPolicy(),
+        start=Pose2D(1.0, 2.0, 0.0),
+        seed=seed,
+        mode="dynamic",
+        supervisor=supervisor,
+        config=RuntimeConfig(**NO_YIELD),
+    )
+
+
+def test_person_crossing_supervisor_keeps_its_distance_while_moving():
+    on, off = _crossing(True), _crossing(False)
+    # Without the supervisor the heuristic (which ignores people) walks into the person ...
+    assert any(c["kind"] == "person" and c["moving"] for c in off.contacts)
+    assert off.min_person_dist_moving_m < 0.0
+    # ... with it, the same seed (same walk) ends with no contact while moving, at least the
+    # person clearance of 0.5 m kept while moving, and the goal still sprayed.
+    assert not any(c["kind"] == "person" and c["moving"] for c in on.contacts)
+    assert on.min_person_dist_moving_m >= 0.5
+    assert on.min_person_dist_m < 1.0  # the person did come close (while the robot stood)
+    assert "person" in {e["rule"] for e in on.interventions}
+    assert on.goals[0].outcome == "sprayed"
+
+
+def test_person_crossing_with_the_default_runtime_has_no_contact_while_moving():
+    res = run_mission(
+        CROSSING,
+        [Goal("g", 7.0, 2.0, "P")],
+        HeadingPolicy(),
+        start=Pose2D(1.0, 2.0, 0.0),
+        seed=3,
+        mode="dynamic",
+    )
+    assert not any(c["kind"] == "person" and c["moving"] for c in res.contacts)
+    assert res.min_person_dist_moving_m > 0.5 and res.min_person_dist_m < 0.5
+    assert res.goals[0].outcome == "sprayed"
+
+
+def test_stop_on_contact_ends_the_mission():
+    """The raw heuristic, carrot on the goal behind a stone (long lookahead), supervisor off:
+    it clips the stone; the mission stops there and the second goal is never started."""
+    goals = [Goal("g1", 5.0, 2.22, "P1"), Goal("g2", 1.0, 1.0, "P2")]
+    res = run_mission(
+        STONE,
+        goals,
+        HeadingPolicy(),
+        start=Pose2D(1.0, 2.22, 0.0),
+        seed=0,
+        mode="static",
+        supervisor=False,
+        config=RuntimeConfig(lookahead_m=6.0),
+        stop_on_contact=True,
+    )
+    assert [g.outcome for g in res.goals] == ["collision"]
+    assert [(c["kind"], c["moving"]) for c in res.contacts] == [("stone", True)]
+    c = res.contacts[0]
+    assert math.hypot(c["x"] - 3.0, c["y"] - 2.0) < 0.4
+    assert res.goals[0].time_s < 15.0  # stopped at the contact, not at the time limit
