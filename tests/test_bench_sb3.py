@@ -89,6 +89,7 @@ def test_bad_budget_is_rejected(args, capsys):
 @pytest.mark.slow
 def test_tiny_real_run(tmp_path, capsys):
     """Both learners train for 3 s each on the real environment and are evaluated twice."""
+    pytest.importorskip("stable_baselines3", reason="the optional extra 'sb3' is not installed")
     out = tmp_path / "b"
     args = ["bench", "sb3", "--minutes", "0.05", "--eval-every-min", "0.025"]
     args += ["--eval-episodes", "1", "--max-path-m", "1.5", "--json", "--out", str(out)]
