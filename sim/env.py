@@ -48,7 +48,8 @@ Truncated on timeout after 2.5 * path_length / 0.22 m/s + 20 s. ``info["outcome"
 field per episode (``field_seeds`` restricts the generator seeds, so train and eval can be
 disjoint); ``lidar`` (LidarConfig); ``layout`` (ObservationLayout); ``reward`` (name);
 ``randomize`` (DomainRandomization or None); ``max_path_m`` (cap on the start-to-goal path
-length, for curricula); ``lookahead_m``; ``uneven_ground``; ``render_mode`` "rgb_array" (a
+length, for curricula); ``lookahead_m``; ``uneven_ground``; ``shield`` (apply the onboard
+safety supervisor to every action, as on the robot; adds the reward term ``shield``); ``render_mode`` "rgb_array" (a
 top-down picture) or "human" (pybullet GUI).
 
 ## Version History
@@ -81,6 +82,7 @@ from ugv_stack.policy.observation import (
     action_to_twist,
     build_observation,
     goal_in_robot_frame,
+    twist_to_action,
 )
 
 CONTROL_DT = 0.1  # control period [s]
@@ -91,6 +93,7 @@ CONTACT_OUTCOME = {"plant": "crop_contact", "person": "person_contact"}  # other
 OUTCOME_ORDER = ("person_contact", "crop_contact", "collision")  # most serious first
 DEFAULT_LAYOUT = ObservationLayout()
 FIELD_CACHE_SIZE = 64
+SHIELD_PENALTY = 0.5  # reward per step for a fully refused command when shield=True
 
 
 class FarmNavEnv(gym.Env):
@@ -111,12 +114,16 @@ class FarmNavEnv(gym.Env):
         lookahead_m: float = 1.0,
         uneven_ground: bool = False,
         render_mode: str | None = None,
+        shield: bool = False,
     ) -> None:
         if mode not in ("static", "dynamic"):
             raise ValueError(f"mode must be 'static' or 'dynamic', got {mode!r}")
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be one of {self.metadata['render_modes']}")
         self.mode = mode
+        self.shield = bool(shield)
+        self._sup = None
+        self._sup_field = None
         self._fixed_field = load_field(field) if isinstance(field, (str, os.PathLike)) else field
         self.field_seeds = None if field_seeds is None else [int(s) for s in field_seeds]
         if self.field_seeds is not None and not self.field_seeds:
@@ -212,6 +219,10 @@ class FarmNavEnv(gym.Env):
         a = np.asarray(action, dtype=np.float64).reshape(2)
         a = np.clip(np.where(np.isfinite(a), a, 0.0), -1.0, 1.0)
         v, w_cmd = action_to_twist(a, self.layout)
+        shield_scale = 1.0
+        if self.shield:
+            v, w_cmd, shield_scale = self._shielded(v, w_cmd)
+            a = twist_to_action(v, w_cmd, self.layout).astype(np.float64)
         events = self.world.step(v, w_cmd, CONTROL_DT)
         self.contacts.extend(events)
         self._steps += 1
@@ -242,12 +253,60 @@ class FarmNavEnv(gym.Env):
             outcome=outcome,
         )
         terms = self._reward(state)
+        if self.shield:
+            terms["shield"] = -SHIELD_PENALTY * (1.0 - shield_scale)
+            info["shield_scale"] = shield_scale
         info["reward_terms"] = terms
         del info["_goal_angle_now"], info["_min_range_now"]
         self._prev_action = a
         return obs, float(sum(terms.values())), terminated, truncated, info
 
     # -- helpers ----------------------------------------------------------------------------
+    def _shielded(self, v: float, w: float) -> tuple[float, float, float]:
+        """The onboard safety supervisor applied to (v, w), on true pose and true people.
+
+        Training with the shield in the loop (``shield=True``) teaches the policy to work with
+        the supervisor it will run behind: commands the supervisor would refuse are refused in
+        training too (and cost ``SHIELD_PENALTY`` times the refused fraction).
+        """
+        from ugv_stack.perception.ekf import EstimatedState
+        from ugv_stack.perception.tracker import Track
+        from ugv_stack.safety.supervisor import SafetyInputs, SafetySupervisor
+
+        wd = self.world
+        if self._sup is None or self._sup_field is not self.field:
+            self._sup = SafetySupervisor(field=self.field)
+            self._sup_field = self.field
+        now = wd.time
+        pose = wd.true_pose()
+        tv, tw = wd.true_twist()
+        people = []
+        if len(wd.walkers):
+            pos, vel = wd.people_positions(), wd.people_velocities()
+            cov = np.diag([0.01, 0.01, 0.04, 0.04])
+            for i, (p, q) in enumerate(zip(pos, vel, strict=True)):
+                if math.hypot(p[0] - pose.x, p[1] - pose.y) < 3.5:
+                    people.append(
+                        Track(i, np.asarray(p), np.asarray(q), cov, True, 10.0, now, 10, now)
+                    )
+        clean = clean_scan(self._scan)
+        inputs = SafetyInputs(
+            state=EstimatedState(pose, tv, tw, np.eye(5) * 1e-4, now),
+            clean=clean,
+            sectors=None,
+            scan_stamp=self._scan.header.stamp,
+            people=people,
+            odom_stamp=now,
+            goal=self.task.goal,
+            loop_duration=0.0,
+            cmd_new=True,
+            cmd_stamp=now,
+        )
+        from ugv_stack.messages import Twist
+
+        d = self._sup.decide(Twist(v, w, now), inputs, now)
+        return float(d.twist.v), float(d.twist.w), float(d.scale)
+
     def _observe(self, outcome: str | None, info: dict) -> tuple[np.ndarray, dict]:
         w, task = self.world, self.task
         pose = w.true_pose()

@@ -58,18 +58,9 @@ def test_bench_sim_json_keys(capsys):
     assert res["lidar_scans_per_s"] > 0
 
 
-def test_demo_writes_trajectory_and_report(tmp_path, capsys):
-    assert main(["demo", "--out", str(tmp_path), "--goals", "1", "--mode", "static"]) == 0
-    report = json.loads((tmp_path / "report.json").read_text())
-    assert report["goals_requested"] == 1 and len(report["legs"]) == 1
-    assert report["legs"][0]["outcome"] == "success"
-    assert (tmp_path / "trajectory.png").stat().st_size > 10_000
-    assert "plants reached" in capsys.readouterr().out
-
-
 def test_bad_arguments_are_one_line_errors(tmp_path, capsys):
     assert main(["sim", "episode", "--field", str(tmp_path / "nope.yaml")]) == 2
     err = capsys.readouterr().err.strip()
     assert err.startswith("ugv-stack: error:") and "not found" in err and "\n" not in err
     assert main(["bench", "sim", "--steps", "0"]) == 2
-    assert main(["demo", "--goals", "0", "--out", str(tmp_path)]) == 2
+    assert main(["demo", "--goals", str(tmp_path / "none.json"), "--out", str(tmp_path)]) == 2

@@ -78,14 +78,16 @@ class RuntimeConfig:
     odom_lost_s: float = 2.0  # an active goal fails "no_odometry" after this long without [s]
     walkway_half_width_m: float = 0.55  # people's walking lines from the map, +/- this [m]
     walkway_cost: float = 3.0  # extra A* cost per walkway cell (cross them short)
-    yield_radius_m: float = 2.5  # hold before entering a walkway with a person this close [m]
+    yield_radius_m: float = 3.5  # hold before entering a walkway with a person this close [m]
     yield_lookahead_m: float = 0.7  # how far ahead along the path a walkway entry counts [m]
+    plan_inflation_m: float = 0.20  # global path keeps the robot centre this far from surfaces:
+    # the supervisor refuses less than footprint 0.105 + clearance 0.05 m, so plan wider [m]
     recovery_after_s: float = 2.0  # stopped this long by an obstacle rule -> recovery [s]
     recovery_backup_s: float = 2.0  # recovery: back up this long ... [s]
     recovery_backup_mps: float = 0.06  # ... at this speed [m/s]
     recovery_turn_s: float = 3.0  # then turn in place towards the path, at most this long [s]
     max_recoveries: int = 6  # per goal; then the goal fails "blocked"
-    v_deadband_mps: float = 0.01  # policy speeds below this are a pure rotation [m/s]
+    v_deadband_mps: float = 0.0  # policy speeds below this are a pure rotation [m/s]
 
 
 @dataclass
@@ -154,7 +156,7 @@ class Runtime:
         self.supervisor = supervisor or SafetySupervisor(field=field_map)
         self.map_from_odom = map_from_odom
         self.clock = clock  # only for measuring the loop's own duration
-        self.grid: Grid = build_grid(field_map)
+        self.grid: Grid = build_grid(field_map, inflation=config.plan_inflation_m)
         self.walkway = walkway_mask(field_map, self.grid, config.walkway_half_width_m)
         self._path_cost = np.where(self.walkway, config.walkway_cost, 0.0)
         self.yields = 0  # ticks spent yielding at a walkway

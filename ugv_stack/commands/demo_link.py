@@ -110,6 +110,8 @@ def run_linked(a, fm, goals) -> int:
         follower = client.follow_status(on_status, since=0)
         client.subscribe_telemetry(lambda m: tele.update(m))
         body = json.loads(Path(a.goals or DEMO_GOALS).read_text())
+        if isinstance(body, dict) and "goal_id" in body:  # one goal object
+            body = [body]
         acks = client.send(body)
         accepted = [k.goal_id for k in acks if k.accepted]
         bad = [k for k in acks if not k.accepted]

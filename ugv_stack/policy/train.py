@@ -406,6 +406,7 @@ def spec_from_args(a) -> TrainSpec:
         save_buffer=a.save_buffer,
         n_workers=a.workers,
         overrides=overrides,
+        env_kwargs={"shield": True} if getattr(a, "shield", False) else {},
         command="ugv-stack " + " ".join(shlex.quote(x) for x in sys.argv[1:]),
     )
 

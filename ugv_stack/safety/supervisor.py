@@ -131,7 +131,7 @@ class SafetyConfig:
     person_radius: float = 0.25  # body radius around a track's position [m]
     person_sigma_k: float = 1.0  # uncertainty radius = k * sigma(t) [-]
     person_accel_std: float = 1.0  # walking acceleration std for sigma(t) [m/s^2]
-    max_person_sigma: float = 0.5  # cap on sigma(t) [m]
+    max_person_sigma: float = 0.3  # cap on sigma(t) [m]
     hold_time: float = 1.0  # clear time before resuming after a stop [s]
     scan_timeout: float = 0.5  # [s]
     odom_timeout: float = 0.3  # [s]
