@@ -22,6 +22,11 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--episodes", type=int, default=100)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--workers", type=int, default=2, help="worker processes")
+    p.add_argument(
+        "--shield",
+        action="store_true",
+        help="run the policy behind the onboard safety supervisor (default: the raw policy)",
+    )
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--no-progress", action="store_true")
     p.set_defaults(func=_run)
@@ -38,6 +43,7 @@ def _run(a: argparse.Namespace) -> int:
         episodes=a.episodes,
         seed=a.seed,
         workers=a.workers,
+        env_kwargs={"shield": True} if a.shield else None,
     )
     res = evaluate(spec, progress=not (a.no_progress or a.json))
     print(json.dumps(res) if a.json else format_table(res))

@@ -161,6 +161,7 @@ def summarise(records: list[dict], spec: EvalSpec | None = None) -> dict:
                 "mode": spec.mode,
                 "field": spec.field or "generated (eval pool)",
                 "seed": spec.seed,
+                "shield": bool((spec.env_kwargs or {}).get("shield", False)),
             }
         )
     return res

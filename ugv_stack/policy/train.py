@@ -179,8 +179,10 @@ class Trainer:
         agent_cls, _ = ALGOS[spec.algo]
         self.agent = agent_cls(n_obs, self.n_act, self.cfg, seed=spec.seed)
         self.init_weights = False
+        self.lineage_base = 0.0  # wall time [s] of the runs this one started from (--init)
         if resume is not None:
             self.agent.load_state_dict(resume["agent"])
+            self.lineage_base = float(resume.get("lineage_base_s", 0.0))
         elif spec.init:
             ck = load_checkpoint(spec.init)
             if ck["algo"] != spec.algo:
@@ -192,6 +194,7 @@ class Trainer:
                     "--init: checkpoint network shapes do not match this preset"
                 ) from None
             self.init_weights = True
+            self.lineage_base = float(ck.get("lineage_wall_s", ck.get("wall_s", 0.0)))
         self.buffer = ReplayBuffer(self.cfg.buffer_size, n_obs, self.n_act)
         if resume is not None and (Path(spec.resume).parent / "buffer.npz").is_file():
             self.buffer.load(Path(spec.resume).parent / "buffer.npz")
@@ -250,6 +253,9 @@ class Trainer:
             "episode": self.episode,
             "env_steps": self.env_steps,
             "wall_s": wall_s,
+            "lineage_base_s": self.lineage_base,
+            "lineage_wall_s": self.lineage_base + wall_s,
+            "init": self.spec.init,
             "np_rng": self.rng.bit_generator.state,
             "n_obs": self.agent.n_obs,
             "git_commit": git_commit(),
