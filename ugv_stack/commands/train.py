@@ -40,6 +40,11 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--save-buffer", action="store_true", help="save the replay buffer with checkpoints"
     )
+    p.add_argument(
+        "--shield",
+        action="store_true",
+        help="train behind the onboard safety supervisor (as the robot runs)",
+    )
     p.add_argument("--workers", type=int, default=1, help="simulator worker processes (0 = inline)")
     p.add_argument("--set", action="append", metavar="NAME=VALUE", help="override a hyperparameter")
     p.add_argument("--no-progress", action="store_true")
