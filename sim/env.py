@@ -49,7 +49,8 @@ field per episode (``field_seeds`` restricts the generator seeds, so train and e
 disjoint); ``lidar`` (LidarConfig); ``layout`` (ObservationLayout); ``reward`` (name);
 ``randomize`` (DomainRandomization or None); ``max_path_m`` (cap on the start-to-goal path
 length, for curricula); ``lookahead_m``; ``uneven_ground``; ``shield`` (apply the onboard
-safety supervisor to every action, as on the robot; adds the reward term ``shield``); ``render_mode`` "rgb_array" (a
+safety supervisor to every action, as on the robot; adds the reward term ``shield``);
+``shield_people`` (also give it the true people as tracks); ``render_mode`` "rgb_array" (a
 top-down picture) or "human" (pybullet GUI).
 
 ## Version History
@@ -115,6 +116,7 @@ class FarmNavEnv(gym.Env):
         uneven_ground: bool = False,
         render_mode: str | None = None,
         shield: bool = False,
+        shield_people: bool = False,
     ) -> None:
         if mode not in ("static", "dynamic"):
             raise ValueError(f"mode must be 'static' or 'dynamic', got {mode!r}")
@@ -122,6 +124,7 @@ class FarmNavEnv(gym.Env):
             raise ValueError(f"render_mode must be one of {self.metadata['render_modes']}")
         self.mode = mode
         self.shield = bool(shield)
+        self.shield_people = bool(shield_people)
         self._sup = None
         self._sup_field = None
         self._fixed_field = load_field(field) if isinstance(field, (str, os.PathLike)) else field
@@ -267,7 +270,10 @@ class FarmNavEnv(gym.Env):
 
         Training with the shield in the loop (``shield=True``) teaches the policy to work with
         the supervisor it will run behind: commands the supervisor would refuse are refused in
-        training too (and cost ``SHIELD_PENALTY`` times the refused fraction).
+        training too (and cost ``SHIELD_PENALTY`` times the refused fraction). People are left
+        out of the training shield unless ``shield_people``: its person rule only stops, and
+        simulated people never yield, so with it the policy is run over while stopped instead
+        of learning to keep out of people's way (measured here: 14 of 24 episodes).
         """
         from ugv_stack.perception.ekf import EstimatedState
         from ugv_stack.perception.tracker import Track
@@ -281,7 +287,7 @@ class FarmNavEnv(gym.Env):
         pose = wd.true_pose()
         tv, tw = wd.true_twist()
         people = []
-        if len(wd.walkers):
+        if self.shield_people and len(wd.walkers):
             pos, vel = wd.people_positions(), wd.people_velocities()
             cov = np.diag([0.01, 0.01, 0.04, 0.04])
             for i, (p, q) in enumerate(zip(pos, vel, strict=True)):
