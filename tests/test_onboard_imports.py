@@ -9,17 +9,22 @@ ONBOARD = [
     "ugv_stack.field",
     "ugv_stack.planning",
     "ugv_stack.perception.scan",
-    "ugv_stack.policy.observation",
-]
-OPTIONAL = [
     "ugv_stack.perception.ekf",
     "ugv_stack.perception.tracker",
-    "ugv_stack.safety.supervisor",
+    "ugv_stack.policy.observation",
     "ugv_stack.policy.onnx_runner",
+    "ugv_stack.policy.card",
+    "ugv_stack.policy.heuristic",
+    "ugv_stack.safety.supervisor",
     "ugv_stack.runtime",
     "ugv_stack.goals.queue",
+    "ugv_stack.goals.intake",
+    "ugv_stack.goals.signing",
     "ugv_stack.bridge.ground_link",
     "ugv_stack.bridge.rosbag",
+    "ugv_stack.commands.onboard",
+    "ugv_stack.commands.onboard_link",
+    "ugv_stack.commands.ground",
 ]
 
 
@@ -27,10 +32,6 @@ def test_onboard_modules_do_not_import_torch_or_pybullet():
     code = (
         "import importlib, importlib.util, sys\n"
         f"mods = {ONBOARD!r}\n"
-        f"for m in {OPTIONAL!r}:\n"
-        "    try:\n"
-        "        if importlib.util.find_spec(m) is not None: mods.append(m)\n"
-        "    except ModuleNotFoundError: pass\n"
         "for m in mods: importlib.import_module(m)\n"
         "bad = [m for m in ('torch', 'pybullet', 'gymnasium', 'sim') if m in sys.modules]\n"
         "print(len(mods), bad)\n"
