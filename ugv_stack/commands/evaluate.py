@@ -27,6 +27,11 @@ def register(sub: argparse._SubParsersAction) -> None:
         action="store_true",
         help="run the policy behind the onboard safety supervisor (default: the raw policy)",
     )
+    p.add_argument(
+        "--write-card",
+        action="store_true",
+        help="record the results in the model card (evaluation section)",
+    )
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--no-progress", action="store_true")
     p.set_defaults(func=_run)
@@ -46,5 +51,16 @@ def _run(a: argparse.Namespace) -> int:
         env_kwargs={"shield": True} if a.shield else None,
     )
     res = evaluate(spec, progress=not (a.no_progress or a.json))
+    if a.write_card:
+        import shlex
+        import sys
+
+        from ugv_stack.policy.card import read_card, write_card
+
+        card = read_card(spec.model)
+        key = f"{spec.mode}/{'shield' if a.shield else 'raw'}/{spec.field or 'generated'}"
+        res["command"] = "ugv-stack " + " ".join(shlex.quote(x) for x in sys.argv[1:])
+        card.setdefault("evaluation", {})[key] = res
+        write_card(spec.model, card)
     print(json.dumps(res) if a.json else format_table(res))
     return 0
