@@ -1,0 +1,67 @@
+"""Runtime behaviours around the supervisor: recovery when blocked, yielding at walkways."""
+
+import math
+
+import numpy as np
+from sim_fixtures import ARENA
+
+from sim.sil import SilSession
+from ugv_stack.messages import Goal, Pose2D
+from ugv_stack.planning import build_grid
+from ugv_stack.policy.observation import DEFAULT_LAYOUT
+from ugv_stack.runtime import walkway_mask
+
+
+class Straight:
+    """A stubborn policy: always full speed ahead."""
+
+    layout = DEFAULT_LAYOUT
+
+    def __call__(self, obs):
+        return 0.22, 0.0
+
+
+def test_blocked_robot_backs_up_and_turns_then_fails_blocked():
+    # Facing the stone at (2, 3.2) r 0.15 from 0.5 m; the goal is behind it.
+    s = SilSession(ARENA, Straight(), start=Pose2D(2.0, 2.55, math.pi / 2), seed=0, mode="static")
+    s.set_goal(Goal("g", 2.0, 3.75, "stone-goal"))
+    cmds, outcome = [], None
+    for _ in range(1500):
+        out, _, outcome = s.step()
+        cmds.append((out.cmd.v, out.cmd.w, out.decision.rule if out.decision else ""))
+        if outcome:
+            break
+    rt = s.runtime
+    s.close()
+    assert not s.contacts  # the supervisor kept it off the stone
+    assert rt.recoveries >= 2
+    assert any(v < 0 for v, _, _ in cmds)  # backed up
+    assert any(v == 0 and abs(w) > 0.1 for v, w, _ in cmds)  # turned in place
+    assert outcome in ("failed:blocked", "sprayed", "failed:time_limit")
+
+
+def test_walkway_mask_covers_people_lines_only():
+    grid = build_grid(ARENA)
+    mask = walkway_mask(ARENA, grid, 0.55)
+    # The person walks x = 1 m between y = 0.6 and 3.4 m.
+    assert mask[grid.cell(1.0, 2.0)] and mask[grid.cell(1.4, 2.0)]
+    assert not mask[grid.cell(2.0, 2.0)] and not mask[grid.cell(3.0, 1.0)]
+    assert mask.sum() < 0.35 * mask.size
+
+
+def test_robot_yields_before_a_walkway_while_a_person_is_near():
+    # Start east of the walkway, the goal on its far side: the path must cross x = 1 m.
+    s = SilSession(ARENA, Straight(), start=Pose2D(2.2, 2.0, math.pi), seed=3, mode="dynamic")
+    s.set_goal(Goal("g", 0.4, 2.0, "west"))
+    yielded_outside = False
+    for _ in range(400):
+        out, _, outcome = s.step()
+        pose = s.last_truth["pose"]
+        if s.runtime.yields and not s.runtime._in_walkway(pose.x, pose.y):
+            yielded_outside = True
+        if outcome:
+            break
+    s.close()
+    assert yielded_outside
+    assert not [c for c in s.contacts if c["moving"]]
+    assert np.isfinite(s.min_all)
