@@ -10,11 +10,11 @@ Presets (see also BENCHMARKS.md):
 * ``fast`` (default) — tuned for a 2-core CPU and a one-hour budget: narrower nets (2x128, about
   400 updates/s here versus 200/s at 256 wide), batch 256 so each update sees more data, lr 1e-3
   / 1e-3 and tau 0.005 so values propagate in tens of thousands rather than millions of updates,
-  a 1M buffer, the environment's dense ``progress`` reward (10 per metre along the global path,
-  +/-100 at the end; the paper's table rewards full speed at once and heading only slowly, and
-  left the robot circling at full speed after 20 minutes here) scaled by 0.1, and 0.5 updates
-  per environment step with 4 environments stepping in a second process while
-  the learner updates (sim and learner overlapped).
+  a 1M buffer, the environment's dense ``progress`` reward scaled by 0.1 (10 per metre along
+  the global path, +/-100 at the end; the paper's table rewards full speed at once and heading
+  only slowly: after 6 minutes with it the robot still drove about 3x the path length near
+  full speed and timed out), and 0.5 updates per environment step with 4 environments stepping
+  in a second process while the learner updates (sim and learner overlapped).
 """
 
 from __future__ import annotations
