@@ -417,7 +417,17 @@ def spec_from_args(a) -> TrainSpec:
     )
 
 
+def _interrupt(signum, frame) -> None:
+    raise KeyboardInterrupt
+
+
 def main(a) -> int:
+    import signal
+
+    # Ctrl-C and SIGTERM (systemd, docker stop) both end the run with a checkpoint; SIGINT is
+    # re-armed because a shell starting us in the background may have set it to ignored.
+    signal.signal(signal.SIGINT, _interrupt)
+    signal.signal(signal.SIGTERM, _interrupt)
     spec = spec_from_args(a)
     tr = Trainer(spec, progress=not a.no_progress)
     path = tr.run()
