@@ -75,8 +75,8 @@ def _worker(conn, fns, seeds) -> None:
                 conn.send(runner.step(data))
             elif cmd == "close":
                 break
-    except (EOFError, KeyboardInterrupt):
-        pass
+    except (EOFError, OSError, KeyboardInterrupt):
+        pass  # the learner went away (or was killed): stop quietly
     finally:
         runner.close()
         conn.close()
