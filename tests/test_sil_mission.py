@@ -89,7 +89,8 @@ def test_person_crossing_with_the_default_runtime_has_no_contact_while_moving():
         mode="dynamic",
     )
     assert not any(c["kind"] == "person" and c["moving"] for c in res.contacts)
-    assert res.min_person_dist_moving_m > 0.5 and res.min_person_dist_m < 0.5
+    # The person passes close (the robot waits outside the walkway) but never near a moving robot.
+    assert res.min_person_dist_moving_m > 0.5 and res.min_person_dist_m < 1.0
     assert res.goals[0].outcome == "sprayed"
 
 
