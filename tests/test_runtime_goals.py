@@ -38,9 +38,10 @@ def test_goal_ahead_is_driven_reached_then_sprayed():
         assert o.policy_cmd is not None and o.decision.action == ActionType.NONE
         assert (o.cmd.v, o.cmd.w) == (o.policy_cmd.v, o.policy_cmd.w)
     assert max(o.cmd.v for o in outs) > 0.2
-    # "reached" exactly when the odometry pose came within the 0.2 m tolerance.
+    # "reached" exactly when the odometry pose came within the tolerance (0.12 m by default).
+    tol = rt.cfg.goal_tolerance_m
     d = [math.hypot(GOAL.x - o.pose.x, GOAL.y - o.pose.y) for o in outs]
-    assert d[k_reached] <= 0.2 < d[k_reached - 1]
+    assert d[k_reached] <= tol < d[k_reached - 1]
     # Spraying: standstill (no policy call, zero command) for spray_s, then "sprayed".
     t_reached = outs[k_reached].statuses[0].stamp
     t_sprayed = outs[-1].statuses[0].stamp
@@ -57,9 +58,9 @@ def test_goal_ahead_is_driven_reached_then_sprayed():
 @pytest.mark.parametrize("t0", [T0, 4321.987])
 def test_reached_and_sprayed_follow_the_odometry_pose(t0):
     """Odometry creeping at 0.12 m/s whatever the command: "reached" on the first tick at which
-    the odometry is within 0.2 m, "sprayed" spray_s (1 s, ten ticks) later, whatever rounding
-    the stamps carry."""
-    rt = _runtime()
+    the odometry is within the 0.2 m tolerance set here, "sprayed" spray_s (1 s, ten ticks)
+    later, whatever rounding the stamps carry."""
+    rt = _runtime(goal_tolerance_m=0.2)
     t = t0
     for k in range(10):
         t = t0 + 0.05 * k

@@ -66,7 +66,8 @@ class RuntimeConfig:
     """Loop parameters (SI units)."""
 
     control_hz: float = 10.0  # tick rate [Hz]
-    goal_tolerance_m: float = 0.20  # reached when the robot centre is this close [m]
+    goal_tolerance_m: float = 0.12  # reached when the estimated centre is this close [m]
+    # (tighter than the 0.20 m spray radius: odometry drifts by several centimetres)
     spray_s: float = 1.0  # standstill while spraying [s]
     lookahead_m: float = 1.0  # sub-goal distance along the global path [m]
     replan_m: float = 0.6  # replan when this far from the path [m]
