@@ -42,6 +42,8 @@ MIN_POINTS = 3  # a cluster needs this many returns
 MAX_EXTENT_M = 1.0  # clusters wider than this are walls or rows, not people [m]
 MAX_RANGE_M = 8.0  # returns beyond this range are not clustered [m]
 STATIC_TOL_M = 0.18  # returns this close to a mapped obstacle's surface are that obstacle [m]
+STATIC_TOL_PER_M = 0.05  # ... plus this much per metre of range: a heading error of a few
+# degrees in the odometry pose shifts far returns off their mapped plant [m/m]
 MEAS_STD_M = 0.08  # centroid measurement noise (cluster centroid vs body centre) [m]
 ACCEL_STD = 1.5  # walking acceleration std: white-acceleration process noise [m/s^2]
 INIT_VEL_STD = 1.0  # velocity std of a new track [m/s]
@@ -206,25 +208,30 @@ class PeopleTracker:
         ang = a + pose.yaw
         return np.column_stack([pose.x + r * np.cos(ang), pose.y + r * np.sin(ang)])
 
-    def _static_mask(self, pts: np.ndarray) -> np.ndarray:
-        """True for points on a mapped plant, stone or the fence (within ``static_tol``)."""
+    def _static_mask(
+        self, pts: np.ndarray, origin: tuple[float, float] | None = None
+    ) -> np.ndarray:
+        """True for points on a mapped plant, stone or the fence: within ``static_tol`` plus
+        STATIC_TOL_PER_M per metre of range from ``origin`` (the sensor), if given."""
         mask = np.zeros(len(pts), dtype=bool)
         if self.field is None or len(pts) == 0:
             return mask
-        tol = self.static_tol
+        tol = np.full(len(pts), self.static_tol)
+        if origin is not None:
+            tol = tol + STATIC_TOL_PER_M * np.hypot(pts[:, 0] - origin[0], pts[:, 1] - origin[1])
         w, h = self.field.width, self.field.height
         x, y = pts[:, 0], pts[:, 1]
         mask |= (x < tol) | (y < tol) | (x > w - tol) | (y > h - tol)
         if self._tree is not None:
-            d, i = self._tree.query(pts, k=1, distance_upper_bound=self._rmax + tol)
+            d, i = self._tree.query(pts, k=1, distance_upper_bound=self._rmax + float(tol.max()))
             hit = np.isfinite(d)
-            mask[hit] |= d[hit] <= self._radii[i[hit]] + tol
+            mask[hit] |= d[hit] <= self._radii[i[hit]] + tol[hit]
         return mask
 
     def detect(self, clean: CleanScan, pose: Pose2D) -> np.ndarray:
         """Cluster centroids (m, 2) [m] in the odom/field frame (mapped obstacles removed)."""
         pts = self._world_points(clean, pose)
-        pts = pts[~self._static_mask(pts)]
+        pts = pts[~self._static_mask(pts, (pose.x, pose.y))]
         out = []
         full = len(clean.angles) and (np.ptp(clean.angles) > 2 * math.pi - 0.2)
         for g in cluster_points(pts, self.cluster_gap, wrap=bool(full)):
