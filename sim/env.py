@@ -75,8 +75,10 @@ from sim.rewards import FAILURES, StepState, get_reward
 from sim.world import ContactEvent, FarmWorld
 from ugv_stack.field import FieldMap, load_field
 from ugv_stack.fieldgen import generate_field
-from ugv_stack.messages import Pose2D, Scan
+from ugv_stack.messages import Pose2D, Scan, Twist
+from ugv_stack.perception.ekf import EstimatedState
 from ugv_stack.perception.scan import clean_scan, scan_sectors
+from ugv_stack.perception.tracker import Track
 from ugv_stack.planning import Grid, build_grid
 from ugv_stack.policy.observation import (
     ObservationLayout,
@@ -85,6 +87,7 @@ from ugv_stack.policy.observation import (
     goal_in_robot_frame,
     twist_to_action,
 )
+from ugv_stack.safety.supervisor import SafetyInputs, SafetySupervisor
 
 CONTROL_DT = 0.1  # control period [s]
 SUCCESS_RADIUS_M = 0.20  # robot centre to spray point [m]
@@ -275,9 +278,6 @@ class FarmNavEnv(gym.Env):
         simulated people never yield, so with it the policy is run over while stopped instead
         of learning to keep out of people's way (measured here: 14 of 24 episodes).
         """
-        from ugv_stack.perception.ekf import EstimatedState
-        from ugv_stack.perception.tracker import Track
-        from ugv_stack.safety.supervisor import SafetyInputs, SafetySupervisor
 
         wd = self.world
         if self._sup is None or self._sup_field is not self.field:
@@ -308,8 +308,6 @@ class FarmNavEnv(gym.Env):
             cmd_new=True,
             cmd_stamp=now,
         )
-        from ugv_stack.messages import Twist
-
         d = self._sup.decide(Twist(v, w, now), inputs, now)
         return float(d.twist.v), float(d.twist.w), float(d.scale)
 

@@ -65,6 +65,7 @@ def run_linked(a, fm, goals) -> int:
     from ugv_stack.bridge.keys import LinkKeys, prefix_for_field
     from ugv_stack.bridge.zenoh_session import make_config, open_session
     from ugv_stack.commands.demo import DEMO_GOALS, print_report
+    from ugv_stack.commands.ground import load_goal_file
     from ugv_stack.field import DEMO_FIELD
     from ugv_stack.goals.signing import Signer, keygen, load_key
 
@@ -109,10 +110,7 @@ def run_linked(a, fm, goals) -> int:
         tele: dict = {}
         follower = client.follow_status(on_status, since=0)
         client.subscribe_telemetry(lambda m: tele.update(m))
-        body = json.loads(Path(a.goals or DEMO_GOALS).read_text())
-        if isinstance(body, dict) and "goal_id" in body:  # one goal object
-            body = [body]
-        acks = client.send(body)
+        acks = client.send(load_goal_file(a.goals or DEMO_GOALS))
         accepted = [k.goal_id for k in acks if k.accepted]
         bad = [k for k in acks if not k.accepted]
         print(

@@ -25,8 +25,6 @@ from pathlib import Path
 from ugv_stack.errors import UserError
 from ugv_stack.messages import Pose2D
 
-FINAL = ("sprayed", "failed", "cancelled", "expired")
-
 
 def register(sub: argparse._SubParsersAction) -> None:
     from ugv_stack.bridge.zenoh_session import DEFAULT_ENDPOINT, add_session_args
