@@ -81,10 +81,12 @@ from ugv_stack.perception.scan import clean_scan, scan_sectors
 from ugv_stack.perception.tracker import Track
 from ugv_stack.planning import Grid, build_grid
 from ugv_stack.policy.observation import (
+    PERSON_SLOT,
     ObservationLayout,
     action_to_twist,
     build_observation,
     goal_in_robot_frame,
+    people_slots,
     twist_to_action,
 )
 from ugv_stack.safety.supervisor import SafetyInputs, SafetySupervisor
@@ -98,6 +100,11 @@ OUTCOME_ORDER = ("person_contact", "crop_contact", "collision")  # most serious 
 DEFAULT_LAYOUT = ObservationLayout()
 FIELD_CACHE_SIZE = 64
 SHIELD_PENALTY = 0.5  # reward per step for a fully refused command when shield=True
+# Tracker-like noise on the people slots (layout.people_k > 0), measured on the onboard tracker
+# in SIL: position and velocity errors [m, m/s] (1 sigma) and the chance a person is missed.
+PEOPLE_POS_SIGMA_M = 0.05
+PEOPLE_VEL_SIGMA_MPS = 0.15
+PEOPLE_MISS_P = 0.05
 
 
 class FarmNavEnv(gym.Env):
@@ -147,6 +154,9 @@ class FarmNavEnv(gym.Env):
         n = layout.n_sectors
         low = np.concatenate([np.zeros(n), [0.0, -1.0], [-1.0, -1.0] if layout.prev_action else []])
         high = np.concatenate([np.ones(n), [1.0, 1.0], [1.0, 1.0] if layout.prev_action else []])
+        slot_low, slot_high = [0.0, -1.0, -1.0, -1.0, -1.0], [1.0] * PERSON_SLOT
+        low = np.concatenate([low, slot_low * layout.people_k])
+        high = np.concatenate([high, slot_high * layout.people_k])
         self.observation_space = gym.spaces.Box(
             low.astype(np.float32), high.astype(np.float32), dtype=np.float32
         )
@@ -194,6 +204,7 @@ class FarmNavEnv(gym.Env):
         self.field = fm
         w = self.world
         w.reset(self.task.start, seed=world_seed)
+        self._obs_rng = np.random.default_rng(world_seed ^ 0x5EED)
         for _ in range(10):  # do not start inside a walking person
             if start_pose is not None or self._person_clearance(self.task.start) > 0.5:
                 break
@@ -257,6 +268,7 @@ class FarmNavEnv(gym.Env):
             d0=self._d0,
             min_range=info["_min_range_now"],
             outcome=outcome,
+            person_clearance=self._person_clearance(pose),
         )
         terms = self._reward(state)
         if self.shield:
@@ -319,9 +331,10 @@ class FarmNavEnv(gym.Env):
         if self._sectors is None:
             self._sectors = self.sectors(self._scan)
         sectors = self._sectors
-        self._sensor_hist.append((sectors, dist, ang))
-        s_obs, d_obs, a_obs = self._sensor_hist[0]  # latency: the oldest kept reading
-        obs = build_observation(self.layout, s_obs, d_obs, a_obs, self._prev_action)
+        people = self._people_slots(pose) if self.layout.people_k else None
+        self._sensor_hist.append((sectors, dist, ang, people))
+        s_obs, d_obs, a_obs, p_obs = self._sensor_hist[0]  # latency: the oldest kept reading
+        obs = build_observation(self.layout, s_obs, d_obs, a_obs, self._prev_action, p_obs)
         gd = math.hypot(task.goal[0] - pose.x, task.goal[1] - pose.y)
         info.update(
             outcome=outcome,
@@ -345,6 +358,17 @@ class FarmNavEnv(gym.Env):
             _min_range_now=float(sectors.min()) if len(sectors) else math.inf,
         )
         return obs, info
+
+    def _people_slots(self, pose: Pose2D) -> np.ndarray:
+        """People slots as the onboard tracker would fill them: true walkers plus noise."""
+        w, rng = self.world, self._obs_rng
+        if not len(w.walkers):
+            return people_slots(self.layout, pose, np.zeros((0, 2)), np.zeros((0, 2)))
+        pos, vel = w.people_positions(), w.people_velocities()
+        seen = rng.random(len(pos)) >= PEOPLE_MISS_P
+        pos = pos + rng.normal(0.0, PEOPLE_POS_SIGMA_M, pos.shape)
+        vel = vel + rng.normal(0.0, PEOPLE_VEL_SIGMA_MPS, vel.shape)
+        return people_slots(self.layout, pose, pos[seen], vel[seen])
 
     def sectors(self, scan: Scan) -> np.ndarray:
         """Sector minima [m] of ``scan`` exactly as the onboard runtime computes them."""

@@ -73,3 +73,14 @@ class Walkers:
             j, _ = self._locate(i, t)
             out[i] = self._seg[i][j] / max(self._len[i][j], 1e-12) * self.speeds[i]
         return out
+
+    def min_clearance(self, xy: tuple[float, float], horizon_s: float, dt: float = 0.1) -> float:
+        """Smallest distance [m] from ``xy`` to any walker's body surface over [0, horizon_s]."""
+        if not len(self.paths):
+            return float("inf")
+        best = float("inf")
+        for t in np.arange(0.0, horizon_s + 1e-9, dt):
+            q = self.positions(float(t))
+            d = np.hypot(q[:, 0] - xy[0], q[:, 1] - xy[1]) - self.radii
+            best = min(best, float(d.min()))
+        return best

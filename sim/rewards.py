@@ -16,7 +16,8 @@ failure    -2000 on any contact (crop, person, stone, fence)
 =========  ===========================================  ===========================
 
 ``progress`` is a denser, smaller-scale alternative: progress along the path (10 per metre),
-gentle clearance and turning penalties, -0.1 per step (so standing still until the time limit
+gentle clearance and turning penalties, up to -0.5 per step closer than 0.6 m to a person
+(dynamic mode; a contact still ends the episode at -100), -0.1 per step (so standing still until the time limit
 costs about as much as a crash: without it a run here settled on not moving), +100 / -100 at
 the end.
 """
@@ -28,6 +29,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 FAILURES = ("collision", "crop_contact", "person_contact")
+PERSON_SHAPING_M = 0.6  # ``progress``: closer than this to a person costs up to 0.5 per step
 
 
 @dataclass(frozen=True)
@@ -47,6 +49,7 @@ class StepState:
     d0: float
     min_range: float
     outcome: str | None
+    person_clearance: float = math.inf  # robot centre to the nearest person's surface [m]
 
 
 def paper(s: StepState) -> dict[str, float]:
@@ -70,6 +73,7 @@ def progress(s: StepState) -> dict[str, float]:
         "heading": -0.05 * abs(s.goal_angle) / math.pi,
         "angular": -0.02 * s.action[1] ** 2,
         "clearance": -0.5 * max(0.0, 0.3 - s.min_range) / 0.3,
+        "person": -0.5 * max(0.0, PERSON_SHAPING_M - s.person_clearance) / PERSON_SHAPING_M,
         "step": -0.1,
         "success": 100.0 if s.outcome == "success" else 0.0,
         "failure": -100.0 if s.outcome in FAILURES else 0.0,

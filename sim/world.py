@@ -48,6 +48,9 @@ PROXY_RADIUS = 0.40  # plants with a surface this close to the robot exist in th
 PARK_XY = -1000.0  # where unused plant proxies wait [m]
 STONE_HEIGHT = 0.25  # stones are boulders taller than the scan plane [m]
 CONTACT_MARGIN = 0.05  # contacts are queried only when a surface is this close [m]
+START_CLEAR_S = 3.0  # no person comes within START_CLEAR_M of the start for this long [s]
+START_CLEAR_M = 0.6  # [m], robot centre to body surface
+START_REDRAWS = 20  # at most this many redraws of people's positions at reset
 LEFT, RIGHT, CASTER, GUARDS, SCAN_LINK = 0, 1, 2, (3, 4), 5  # URDF joint / link indices
 # Collision filter bits; pybullet collides a pair when (groupA & maskB) OR (groupB & maskA).
 GROUND, OBSTACLE, BODY, WHEEL, GUARD = 1, 2, 4, 8, 16
@@ -357,9 +360,14 @@ class FarmWorld:
         u = self.rng.uniform(0.0, 1.0, len(self.field.people))  # drawn in both modes
         paths = self.field.people if self.mode == "dynamic" else []
         lengths = Walkers(paths).lengths
-        self.walkers = Walkers(
-            paths, u[: len(paths)] * lengths, np.full(len(paths), self.dr.people_speed_scale)
-        )
+        speed = np.full(len(paths), self.dr.people_speed_scale)
+        self.walkers = Walkers(paths, u[: len(paths)] * lengths, speed)
+        # No episode starts with a person about to walk into the parked robot (unavoidable at
+        # 0.22 m/s): redraw where people are along their paths until the start stays clear.
+        for _ in range(START_REDRAWS):
+            if self.walkers.min_clearance((pose.x, pose.y), START_CLEAR_S) >= START_CLEAR_M:
+                break
+            self.walkers = Walkers(paths, self.rng.uniform(0.0, 1.0, len(paths)) * lengths, speed)
         pb.changeDynamics(
             self.robot, -1, mass=self._base_mass * self.dr.mass_scale, physicsClientId=c
         )

@@ -52,7 +52,7 @@ def test_static_goal_straight_ahead_is_sprayed():
     assert abs(res.trajectory[-1][0] - res.trajectory[-5][0]) < 0.01
 
 
-def _crossing(supervisor: bool, seed: int = 0):
+def _crossing(supervisor: bool, seed: int = 3):
     return run_mission(
         CROSSING,
         [Goal("g", 7.0, 2.0, "P")],
@@ -74,8 +74,9 @@ def test_person_crossing_supervisor_keeps_its_distance_while_moving():
     # person clearance of 0.5 m kept while moving, and the goal still sprayed.
     assert not any(c["kind"] == "person" and c["moving"] for c in on.contacts)
     assert on.min_person_dist_moving_m >= 0.5
-    assert on.min_person_dist_m < 1.0  # the person did come close (while the robot stood)
-    assert "person" in {e["rule"] for e in on.interventions}
+    assert on.min_person_dist_m < 1.5  # the person did come close
+    # It stopped for the person, and stepped out of their way as they came on.
+    assert {"person", "evade"} <= {e["rule"] for e in on.interventions}
     assert on.goals[0].outcome == "sprayed"
 
 
@@ -89,8 +90,8 @@ def test_person_crossing_with_the_default_runtime_has_no_contact_while_moving():
         mode="dynamic",
     )
     assert not any(c["kind"] == "person" and c["moving"] for c in res.contacts)
-    # The person passes close (the robot waits outside the walkway) but never near a moving robot.
-    assert res.min_person_dist_moving_m > 0.5 and res.min_person_dist_m < 1.0
+    # The person passes close (the robot waits, or steps aside) but never near a moving robot.
+    assert res.min_person_dist_moving_m > 0.5 and res.min_person_dist_m < 1.5
     assert res.goals[0].outcome == "sprayed"
 
 

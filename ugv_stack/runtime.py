@@ -47,12 +47,20 @@ from ugv_stack.policy.observation import (
     ObservationLayout,
     build_observation,
     goal_in_robot_frame,
+    people_slots,
     twist_to_action,
 )
 from ugv_stack.safety.supervisor import SafetyInputs, SafetySupervisor
 from ugv_stack.safety.types import ActionType, Decision, Event
 
 BLOCKING_RULES = frozenset({"protective_field", "crop", "unknown_sector", "approach", "hold"})
+# (v [m/s], w [rad/s]) tried when a person is predicted to walk into the standing robot.
+EVADE_CANDIDATES = tuple(
+    (v, w)
+    for v in (0.22, 0.11, 0.0, -0.15)
+    for w in (0.0, 0.5, -0.5, 1.0, -1.0, 2.0, -2.0)
+    if v or w
+)
 
 
 class Policy(Protocol):
@@ -89,6 +97,8 @@ class RuntimeConfig:
     recovery_turn_s: float = 3.0  # then turn in place towards the path, at most this long [s]
     max_recoveries: int = 6  # per goal; then the goal fails "blocked"
     v_deadband_mps: float = 0.0  # policy speeds below this are a pure rotation [m/s]
+    evade: bool = True  # step out of the way of a person predicted to walk into the robot
+    evade_tries: int = 3  # best-ranked evasion candidates offered to the supervisor per tick
 
 
 @dataclass
@@ -162,6 +172,7 @@ class Runtime:
         self._path_cost = np.where(self.walkway, config.walkway_cost, 0.0)
         self.yields = 0  # ticks spent yielding at a walkway
         self.recoveries = 0  # recovery manoeuvres (back up, turn) started
+        self.evasions = 0  # ticks spent evading a person (supervisor ``evade`` rule)
         self.ekf = OdomEKF()
         self.tracker = PeopleTracker(field_map)
         self.clean: CleanScan | None = None
@@ -327,6 +338,35 @@ class Runtime:
             if di <= self.cfg.yield_lookahead_m
         )
 
+    def _evade(
+        self, pose: Pose2D, tracks, inputs: SafetyInputs, now: float, current: Decision
+    ) -> Decision | None:
+        """Get out of the way of a person predicted to walk into the standing robot, when the
+        current command does not; None to keep ``current``.
+
+        Candidates are ranked by their predicted gap over the supervisor's ``evade_horizon``;
+        the supervisor still decides each (its ``evade`` rule)."""
+        sup = self.supervisor
+        h, below = sup.config.evade_horizon, sup.config.evade_below
+        stand, _ = sup.person_gap(0.0, 0.0, pose, tracks, now, horizon=h)
+        if not stand < below:
+            return None
+        keep = stand
+        if current.scale > 0.0:
+            keep, _ = sup.person_gap(current.twist.v, current.twist.w, pose, tracks, now, h)
+            if keep >= below:
+                return None
+        scored = []
+        for v, w in EVADE_CANDIDATES:
+            gap, _ = sup.person_gap(v, w, pose, tracks, now, horizon=h)
+            if gap > keep:
+                scored.append((-gap, v, w))
+        for _, v, w in sorted(scored)[: self.cfg.evade_tries]:
+            d = sup.decide(Twist(v, w, now), inputs, now)
+            if d.scale > 0.0:
+                return d
+        return None
+
     def cancel(self, goal_id: str, now: float) -> list[GoalStatus]:
         if self.goal is not None and self.goal.goal.goal_id == goal_id:
             self.goal = None
@@ -384,7 +424,14 @@ class Runtime:
                 carrot = np.array([g.goal.x, g.goal.y])
             subgoal = (float(carrot[0]), float(carrot[1]))
             gd, ga = goal_in_robot_frame(pose, subgoal)
-            obs = build_observation(self.layout, self.sectors.minima, gd, ga, self.prev_action)
+            people = None
+            if self.layout.people_k:
+                pos = np.array([t.position for t in tracks]).reshape(-1, 2)
+                vel = np.array([t.velocity for t in tracks]).reshape(-1, 2)
+                people = people_slots(self.layout, pose, pos, vel)
+            obs = build_observation(
+                self.layout, self.sectors.minima, gd, ga, self.prev_action, people
+            )
             stages["observe_us"] = (self.clock() - t) * 1e6
             t = self.clock()
             v, w = self._call_policy(obs)
@@ -418,6 +465,12 @@ class Runtime:
             decision = self.supervisor.decide(
                 policy_cmd if not idle else Twist(0.0, 0.0, now), inputs, now
             )
+            if self.cfg.evade and tracks and pose is not None and self.goal is not None:
+                evasion = self._evade(pose, tracks, inputs, now, decision)
+                if evasion is not None:
+                    decision = evasion
+                    idle = False
+                    self.evasions += 1
             cmd = Twist(0.0, 0.0, now) if idle else decision.twist
             # Standing still with nothing to do (no goal, spraying) is not an intervention.
             events = [e for e in decision.events if not idle or e.action != ActionType.STOP]

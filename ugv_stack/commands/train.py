@@ -38,6 +38,14 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--max-path-m", type=float, help="limit start-to-goal path length [m]")
     p.add_argument(
+        "--people",
+        type=int,
+        default=0,
+        metavar="K",
+        help="tracked-people slots in the observation (0: the paper's layout); with --init "
+        "from a checkpoint without them, the new inputs start at zero weight",
+    )
+    p.add_argument(
         "--save-buffer", action="store_true", help="save the replay buffer with checkpoints"
     )
     p.add_argument(

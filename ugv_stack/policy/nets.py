@@ -59,6 +59,27 @@ class ScaledActor(nn.Module):
         return self.actor(obs) * self.scale + self.offset
 
 
+def widen_observation(agent_state: dict, n_old: int, n_new: int) -> dict:
+    """Agent weights for an observation extended from ``n_old`` to ``n_new`` entries at its end.
+
+    The first layer of every actor and critic (and their targets) gets zero weights for the new
+    entries, so the widened networks compute exactly what the old ones did until training
+    moves those weights; critics take ``cat(obs, action)``, so their new columns go before the
+    action's. Used by ``--init`` when the new run's layout adds people slots.
+    """
+    out = {}
+    for name, sd in agent_state.items():
+        if not (name.startswith("actor") or name.startswith("critic")) or "opt" in name:
+            out[name] = sd
+            continue
+        sd = dict(sd)
+        w = sd["net.0.weight"]
+        pad = torch.zeros(w.shape[0], n_new - n_old, dtype=w.dtype)
+        sd["net.0.weight"] = torch.cat([w[:, :n_old], pad, w[:, n_old:]], dim=1)
+        out[name] = sd
+    return out
+
+
 @torch.no_grad()
 def soft_update(target: nn.Module, source: nn.Module, tau: float) -> None:
     """Polyak averaging: target <- tau * source + (1 - tau) * target."""

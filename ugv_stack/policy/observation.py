@@ -9,7 +9,16 @@ entries               range  meaning
 n_sectors             [0,1]  goal distance / ``goal_dist_norm_m`` (clipped)
 n_sectors + 1         [-1,1] goal angle in the robot frame / pi
 n_sectors + 2, + 3    [-1,1] previous action (normalised v, w)
+then, per person      [0,1]  present (1) or empty slot (0), nearest person first
+(``people_k`` slots)  [-1,1] x, y in the robot frame / ``people_range_m``
+                      [-1,1] ground velocity vx, vy in the robot frame / ``people_v_norm``
 ====================  =====  ==================================================
+
+People slots (layout version 2, ``people_k`` > 0) hold the nearest tracked people within
+``people_range_m`` of the robot: onboard from the people tracker, in the simulator from the
+walkers with tracker-like noise. A single LiDAR frame cannot tell a person walking towards the
+robot from one walking away; the velocity can, and people here walk 0.3-1.5 m/s against the
+robot's 0.22 m/s, so only a policy that sees it can keep out of their way.
 
 The goal is the local sub-goal handed to the policy (a point on the global path, or the spray
 point when it is closer). Action ``a`` in [-1, 1]^2 maps to v = (a0 + 1) / 2 * V_MAX [m/s] and
@@ -19,7 +28,7 @@ w = a1 * W_MAX [rad/s]; the exported ONNX graph outputs (v, w) directly.
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 
 import numpy as np
 
@@ -27,6 +36,7 @@ from ugv_stack.messages import Pose2D
 
 V_MAX = 0.22  # [m/s] TurtleBot3 Burger
 W_MAX = 2.0  # [rad/s] policy limit (the robot allows 2.84)
+PERSON_SLOT = 5  # entries per people slot: present, x, y, vx, vy
 
 
 @dataclass(frozen=True)
@@ -42,10 +52,22 @@ class ObservationLayout:
     v_max: float = V_MAX
     w_max: float = W_MAX
     version: int = 1
+    people_k: int = 0  # tracked-people slots (0 = the paper's layout, version 1)
+    people_range_m: float = 3.5  # people farther than this [m] leave their slot empty
+    people_v_norm: float = 1.5  # velocity normalisation [m/s]
 
     @property
     def size(self) -> int:
+        return self.n_sectors + 2 + (2 if self.prev_action else 0) + PERSON_SLOT * self.people_k
+
+    @property
+    def people_offset(self) -> int:
+        """Index of the first people-slot entry."""
         return self.n_sectors + 2 + (2 if self.prev_action else 0)
+
+    def with_people(self, k: int) -> ObservationLayout:
+        """This layout with ``k`` people slots (version 2 when ``k`` > 0)."""
+        return replace(self, people_k=int(k), version=2 if k > 0 else 1)
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -76,8 +98,13 @@ def build_observation(
     goal_dist: float,
     goal_angle: float,
     prev_action: np.ndarray | tuple[float, float] = (0.0, 0.0),
+    people: np.ndarray | None = None,
 ) -> np.ndarray:
-    """Assemble the float32 observation (see the module table)."""
+    """Assemble the float32 observation (see the module table).
+
+    ``people`` is the output of :func:`people_slots` (ignored, and zeros used, when the layout
+    has no people slots or it is None).
+    """
     s = np.asarray(sector_minima, dtype=np.float64)
     if s.shape != (layout.n_sectors,):
         raise ValueError(f"expected {layout.n_sectors} sector minima, got shape {s.shape}")
@@ -87,7 +114,40 @@ def build_observation(
     ]
     if layout.prev_action:
         parts.append(np.clip(np.asarray(prev_action, dtype=np.float64), -1.0, 1.0))
+    if layout.people_k:
+        n = PERSON_SLOT * layout.people_k
+        p = np.zeros(n) if people is None else np.asarray(people, dtype=np.float64)
+        if p.shape != (n,):
+            raise ValueError(f"expected {n} people-slot entries, got shape {p.shape}")
+        parts.append(p)
     return np.concatenate(parts).astype(np.float32)
+
+
+def people_slots(
+    layout: ObservationLayout,
+    pose: Pose2D,
+    positions: np.ndarray,
+    velocities: np.ndarray,
+) -> np.ndarray:
+    """The people-slot entries for people at ``positions`` [m] moving at ``velocities`` [m/s]
+    (both (n, 2), in the frame of ``pose``): nearest first, robot frame, normalised."""
+    k = layout.people_k
+    out = np.zeros((k, PERSON_SLOT))
+    pos = np.asarray(positions, dtype=np.float64).reshape(-1, 2)
+    if k == 0 or not len(pos):
+        return out.ravel()
+    vel = np.asarray(velocities, dtype=np.float64).reshape(-1, 2)
+    c, s = math.cos(pose.yaw), math.sin(pose.yaw)
+    dx, dy = pos[:, 0] - pose.x, pos[:, 1] - pose.y
+    xr, yr = c * dx + s * dy, -s * dx + c * dy
+    vxr, vyr = c * vel[:, 0] + s * vel[:, 1], -s * vel[:, 0] + c * vel[:, 1]
+    d = np.hypot(xr, yr)
+    ok = np.isfinite(d) & np.isfinite(vxr) & np.isfinite(vyr) & (d <= layout.people_range_m)
+    idx = np.flatnonzero(ok)[np.argsort(d[ok], kind="stable")][:k]
+    r, vn = layout.people_range_m, layout.people_v_norm
+    for j, i in enumerate(idx):
+        out[j] = (1.0, xr[i] / r, yr[i] / r, vxr[i] / vn, vyr[i] / vn)
+    return np.clip(out, -1.0, 1.0).ravel()
 
 
 def action_to_twist(

@@ -31,7 +31,9 @@ import torch
 from ugv_stack.errors import UserError
 from ugv_stack.policy.buffer import ReplayBuffer
 from ugv_stack.policy.ddpg import DDPG, DDPGConfig
+from ugv_stack.policy.nets import widen_observation
 from ugv_stack.policy.noise import GaussianNoise, OrnsteinUhlenbeckNoise
+from ugv_stack.policy.observation import DEFAULT_LAYOUT
 from ugv_stack.policy.splits import TRAIN_FIELD_SEEDS
 from ugv_stack.policy.td3 import TD3, TD3Config
 from ugv_stack.policy.vecenv import VecEnv
@@ -57,6 +59,7 @@ class TrainSpec:
     checkpoint_every: int = 100
     reward: str | None = None  # None: the preset's reward ("progress" for fast, "paper" for paper)
     max_path_m: float | None = None
+    people: int = 0  # people slots in the observation (0 = the paper's layout)
     save_buffer: bool = False
     n_workers: int = 1
     overrides: dict = dc_field(default_factory=dict)  # hyperparameter overrides, name -> value
@@ -84,6 +87,8 @@ def farm_env_kwargs(spec: TrainSpec) -> dict:
         kw["field_seeds"] = TRAIN_FIELD_SEEDS
     if spec.max_path_m:
         kw["max_path_m"] = spec.max_path_m
+    if spec.people:
+        kw["layout"] = DEFAULT_LAYOUT.with_people(spec.people)
     kw.update(spec.env_kwargs)
     return kw
 
@@ -150,7 +155,9 @@ class Trainer:
             old = TrainSpec(**resume["spec"])
             spec.algo, spec.mode, spec.preset, spec.seed = old.algo, old.mode, old.preset, old.seed
             spec.overrides = old.overrides or spec.overrides
+            spec.people = old.people
         self.cfg = _make_config(spec)
+        self.layout = DEFAULT_LAYOUT.with_people(spec.people) if spec.people else DEFAULT_LAYOUT
         if resume is not None:
             for k, v in resume["config"].items():
                 if hasattr(self.cfg, k):
@@ -187,8 +194,12 @@ class Trainer:
             ck = load_checkpoint(spec.init)
             if ck["algo"] != spec.algo:
                 raise UserError(f"--init: checkpoint is {ck['algo']}, not {spec.algo}")
+            n_old = int(ck.get("n_obs", n_obs))
+            state = ck["agent"]
+            if n_old < n_obs and self.layout.people_k and n_old == self.layout.people_offset:
+                state = widen_observation(state, n_old, n_obs)  # new people slots start at 0
             try:
-                self.agent.load_state_dict(ck["agent"], weights_only=True)
+                self.agent.load_state_dict(state, weights_only=True)
             except RuntimeError:
                 raise UserError(
                     "--init: checkpoint network shapes do not match this preset"
@@ -258,6 +269,7 @@ class Trainer:
             "init": self.spec.init,
             "np_rng": self.rng.bit_generator.state,
             "n_obs": self.agent.n_obs,
+            "layout": self.layout.to_dict(),
             "git_commit": git_commit(),
             "success_rate_100": self.success_rate(),
         }
@@ -388,6 +400,8 @@ def spec_from_args(a) -> TrainSpec:
             overrides[k] = v
     if a.episodes is None and a.steps is None and a.minutes is None and not a.resume:
         raise UserError("give a budget: --episodes N, --steps N or --minutes M")
+    if not 0 <= a.people <= 8:
+        raise UserError(f"--people: expected 0 to 8 slots, got {a.people}")
     for name in ("episodes", "steps"):
         v = getattr(a, name)
         if v is not None and v <= 0:
@@ -409,6 +423,7 @@ def spec_from_args(a) -> TrainSpec:
         checkpoint_every=a.checkpoint_every,
         reward=a.reward,
         max_path_m=a.max_path_m,
+        people=a.people,
         save_buffer=a.save_buffer,
         n_workers=a.workers,
         overrides=overrides,

@@ -24,8 +24,14 @@ Rules (names in :class:`~ugv_stack.safety.types.Rule`):
 * people: over the same horizon, any confirmed track's predicted position (radius
   ``person_radius`` + ``person_sigma_k`` sigma(t), sigma grown with the track covariance) comes
   closer than ``person_clearance`` to the footprint while the robot moves -> stop;
+* evade: the one exception to the person stop. People here do not yield, and a stopped robot
+  is no safer than a moving one if a person is predicted to walk into it: when standing still
+  is predicted (over ``evade_horizon``) to bring a person within ``evade_below`` of the
+  footprint, a command predicted to keep ``evade_gain`` more than standing still over that
+  horizon, and at least ``evade_min_gap`` over the normal one, is let through (an ``evade``
+  event; every other rule still applies to it);
 * hold: after a protective-field or person stop the robot stays stopped until the way has been
-  clear for ``hold_time``.
+  clear for ``hold_time`` (an evading command passes the person hold).
 
 How Nav2 collision monitor's fail-open spots are closed here:
 
@@ -92,6 +98,10 @@ _RANGES: dict[str, tuple[float, float]] = {
     "person_sigma_k": (-1e-12, 5.0),
     "person_accel_std": (-1e-12, 10.0),
     "max_person_sigma": (-1e-12, 5.0),
+    "evade_below": (-5.0, 5.0),
+    "evade_horizon": (0.0, 10.0),
+    "evade_min_gap": (-5.0, 5.0),
+    "evade_gain": (-1e-12, 5.0),
     "hold_time": (-1e-12, 30.0),
     "scan_timeout": (0.0, 10.0),
     "odom_timeout": (0.0, 10.0),
@@ -132,6 +142,12 @@ class SafetyConfig:
     person_sigma_k: float = 1.0  # uncertainty radius = k * sigma(t) [-]
     person_accel_std: float = 1.0  # walking acceleration std for sigma(t) [m/s^2]
     max_person_sigma: float = 0.3  # cap on sigma(t) [m]
+    evade: bool = True  # allow evading a person predicted to walk into the standing robot
+    evade_horizon: float = 3.0  # look-ahead for "a person walks into the standing robot" [s]
+    evade_below: float = 0.5  # standing-still gap [m] below which evasion is considered
+    evade_min_gap: float = -0.2  # predicted gap [m] an evading command must keep (>= -sigma cap:
+    # the mean prediction stays contact-free)
+    evade_gain: float = 0.1  # how much more gap [m] than standing still it must keep
     hold_time: float = 1.0  # clear time before resuming after a stop [s]
     scan_timeout: float = 0.5  # [s]
     odom_timeout: float = 0.3  # [s]
@@ -160,6 +176,8 @@ class SafetyConfig:
             raise ValueError(
                 f"SafetyConfig.min_points: must be an int in [1, 100], got {self.min_points!r}"
             )
+        if not isinstance(self.evade, bool):
+            raise ValueError(f"SafetyConfig.evade: expected a bool, got {self.evade!r}")
         if not isinstance(self.allow_reverse, bool):
             raise ValueError(
                 f"SafetyConfig.allow_reverse: expected a bool, got {self.allow_reverse!r}"
@@ -571,60 +589,101 @@ class SafetySupervisor:
             ]
         return [_stop(Rule.CROP, f"{name} within {cfg.plant_clearance} m on the commanded path")]
 
+    def person_gap(
+        self, v: float, w: float, pose: Pose2D, people, now: float, horizon: float | None = None
+    ) -> tuple[float, Any]:
+        """Smallest predicted footprint-to-person gap [m] over ``horizon`` [s] (default: the
+        configured one) for the command (v [m/s], w [rad/s]) from ``pose``, and the track it
+        belongs to; (inf, None) with no confirmed track, (-inf, track) for a malformed track
+        (assume the worst)."""
+        cfg = self.config
+        tracks = [t for t in (people or ()) if getattr(t, "confirmed", False)]
+        if not tracks:
+            return math.inf, None
+        p, vel, P, lag = [], [], [], []
+        for tr in tracks:
+            try:
+                pi = np.asarray(tr.position, dtype=np.float64).reshape(2)
+                vi = np.asarray(tr.velocity, dtype=np.float64).reshape(2)
+                Pi = np.asarray(tr.cov, dtype=np.float64).reshape(4, 4)
+            except (TypeError, ValueError):
+                return -math.inf, tr
+            stamp = getattr(tr, "stamp", math.nan)
+            p.append(pi)
+            vel.append(vi)
+            P.append(Pi)
+            lag.append(max(now - stamp, 0.0) if _finite(stamp) else 0.0)
+        t = self._people_times
+        if horizon is not None:
+            t = cfg.step * np.arange(0, int(round(horizon / cfg.step)) + 1)
+        robot = arc_poses((pose.x, pose.y, pose.yaw), v, w, t)[:, :2]  # (K, 2)
+        p, vel, P = np.array(p), np.array(vel), np.array(P)  # (T,2) (T,2) (T,4,4)
+        dt = t[None, :] + np.array(lag)[:, None]  # (T, K)
+        q = p[:, None, :] + dt[..., None] * vel[:, None, :]  # (T, K, 2)
+        # var_x + var_y >= max(var_x, var_y): a conservative position variance.
+        pp = P[:, 0, 0] + P[:, 1, 1]
+        pv = P[:, 0, 2] + P[:, 1, 3]
+        vv = P[:, 2, 2] + P[:, 3, 3]
+        var = pp[:, None] + 2 * dt * pv[:, None] + dt**2 * vv[:, None]
+        var = var + cfg.person_accel_std**2 * dt**4 / 2
+        var = np.where(np.isfinite(var), np.maximum(var, 0.0), np.inf)
+        sigma = np.minimum(np.sqrt(var), cfg.max_person_sigma)
+        dist = np.hypot(robot[None, :, 0] - q[..., 0], robot[None, :, 1] - q[..., 1])
+        gap = dist - self._rfp - cfg.person_radius - cfg.person_sigma_k * sigma
+        gap = np.where(np.isnan(gap), -np.inf, gap).min(axis=1)  # (T,)
+        j = int(np.argmin(gap))
+        return float(gap[j]), tracks[j]
+
+    def evades(self, v: float, w: float, pose: Pose2D, people, now: float) -> bool:
+        """Whether (v [m/s], w [rad/s]) is an evasion (see the module docstring): standing
+        still is predicted, over ``evade_horizon``, to bring a person within ``evade_below``;
+        the command keeps ``evade_gain`` more than that over the same horizon and at least
+        ``evade_min_gap`` over the normal horizon."""
+        cfg = self.config
+        if not cfg.evade:
+            return False
+        near, _ = self.person_gap(v, w, pose, people, now)
+        if not near >= cfg.evade_min_gap:
+            return False
+        stand, _ = self.person_gap(0.0, 0.0, pose, people, now, cfg.evade_horizon)
+        if not stand < cfg.evade_below:
+            return False
+        gap, _ = self.person_gap(v, w, pose, people, now, cfg.evade_horizon)
+        return gap >= stand + cfg.evade_gain
+
     def _people_rule(self, v: float, w: float, pose: Pose2D, people, now: float) -> list[Action]:
-        """Stop if a predicted person comes within ``person_clearance`` while moving."""
+        """Stop if a predicted person comes within ``person_clearance`` while moving, unless
+        the command evades a person predicted to walk into the standing robot."""
         cfg = self.config
         moving = abs(v) > MOVE_EPS or abs(w) > MOVE_EPS
-        tracks = [t for t in (people or ()) if getattr(t, "confirmed", False)]
-        worst, who = math.inf, None
-        if moving and tracks:
-            p, vel, P, lag = [], [], [], []
-            for tr in tracks:
-                try:
-                    pi = np.asarray(tr.position, dtype=np.float64).reshape(2)
-                    vi = np.asarray(tr.velocity, dtype=np.float64).reshape(2)
-                    Pi = np.asarray(tr.cov, dtype=np.float64).reshape(4, 4)
-                except (TypeError, ValueError):
-                    worst, who = -math.inf, tr  # a malformed track: assume the worst
-                    break
-                stamp = getattr(tr, "stamp", math.nan)
-                p.append(pi)
-                vel.append(vi)
-                P.append(Pi)
-                lag.append(max(now - stamp, 0.0) if _finite(stamp) else 0.0)
-            if who is None:
-                t = self._people_times
-                robot = arc_poses((pose.x, pose.y, pose.yaw), v, w, t)[:, :2]  # (K, 2)
-                p, vel, P = np.array(p), np.array(vel), np.array(P)  # (T,2) (T,2) (T,4,4)
-                dt = t[None, :] + np.array(lag)[:, None]  # (T, K)
-                q = p[:, None, :] + dt[..., None] * vel[:, None, :]  # (T, K, 2)
-                # var_x + var_y >= max(var_x, var_y): a conservative position variance.
-                pp = P[:, 0, 0] + P[:, 1, 1]
-                pv = P[:, 0, 2] + P[:, 1, 3]
-                vv = P[:, 2, 2] + P[:, 3, 3]
-                var = (
-                    pp[:, None]
-                    + 2 * dt * pv[:, None]
-                    + dt**2 * vv[:, None]
-                    + cfg.person_accel_std**2 * dt**4 / 2
-                )
-                var = np.where(np.isfinite(var), np.maximum(var, 0.0), np.inf)
-                sigma = np.minimum(np.sqrt(var), cfg.max_person_sigma)
-                dist = np.hypot(robot[None, :, 0] - q[..., 0], robot[None, :, 1] - q[..., 1])
-                gap = dist - self._rfp - cfg.person_radius - cfg.person_sigma_k * sigma
-                gap = np.where(np.isnan(gap), -np.inf, gap).min(axis=1)  # (T,)
-                j = int(np.argmin(gap))
-                worst, who = float(gap[j]), tracks[j]
-        if who is not None and worst < cfg.person_clearance:
+        if not moving:
+            return self._hold(Rule.PERSON, now)
+        worst, who = self.person_gap(v, w, pose, people, now)
+        if who is None:
+            return self._hold(Rule.PERSON, now)
+        held = [] if worst < cfg.person_clearance else self._hold(Rule.PERSON, now)
+        if worst >= cfg.person_clearance and not held:
+            return []
+        if self.evades(v, w, pose, people, now):
             self._violation[Rule.PERSON] = now
             return [
-                _stop(
-                    Rule.PERSON,
-                    f"person track {getattr(who, 'id', '?')} predicted {worst:.2f} m from the "
-                    f"footprint (< {cfg.person_clearance} m)",
+                Action(
+                    ActionType.LIMIT,
+                    1.0,
+                    Rule.EVADE,
+                    f"evading person track {getattr(who, 'id', '?')} ({worst:.2f} m predicted)",
                 )
             ]
-        return self._hold(Rule.PERSON, now)
+        if held:
+            return held
+        self._violation[Rule.PERSON] = now
+        return [
+            _stop(
+                Rule.PERSON,
+                f"person track {getattr(who, 'id', '?')} predicted {worst:.2f} m from the "
+                f"footprint (< {cfg.person_clearance} m)",
+            )
+        ]
 
     # -- hold timers, decisions, events -----------------------------------------------
     def _hold(self, rule: str, now: float) -> list[Action]:

@@ -48,6 +48,7 @@ class Rule:
     APPROACH = "approach"
     CROP = "crop"
     PERSON = "person"
+    EVADE = "evade"
     HOLD = "hold"
     INTERNAL = "internal_error"
 
