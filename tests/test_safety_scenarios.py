@@ -287,3 +287,20 @@ def test_config_from_dict():
     assert cfg.hold_time == 0.5 and cfg.speed_ladder == (0.5, 0.25)
     with pytest.raises(ValueError, match="unknown parameter"):
         SafetyConfig.from_dict({"hold": 1.0})
+
+
+def test_mapped_plant_in_the_field_stops_without_arming_the_hold():
+    """A mapped plant just ahead stops the approach, but turning away is clear at once; the
+    same return without a map (it could be anyone) arms the 1 s hold."""
+    fm = load_field("deploy/fields/demo_field.yaml")
+    (px, py), r = fm.static_circles()[0][5], fm.static_circles()[1][5]
+    pose = Pose2D(px - r - FRONT - 0.05, py, 0.0)
+    scan = raycast([(px, py, r)], pose)
+    results = {}
+    for name, sv in (("mapped", SafetySupervisor(field=fm)), ("unmapped", SafetySupervisor())):
+        first = decide(sv, Twist(0.2, 0.0), inputs(scan, pose=pose, now=NOW), NOW)
+        assert first.stopped
+        turn = decide(sv, Twist(0.0, 1.0), inputs(scan, pose=pose, now=NOW + 0.1), NOW + 0.1)
+        results[name] = turn.rule
+    assert results["unmapped"] == Rule.HOLD
+    assert results["mapped"] != Rule.HOLD

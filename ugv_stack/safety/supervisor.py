@@ -31,7 +31,9 @@ Rules (names in :class:`~ugv_stack.safety.types.Rule`):
   horizon, and at least ``evade_min_gap`` over the normal one, is let through (an ``evade``
   event; every other rule still applies to it);
 * hold: after a protective-field or person stop the robot stays stopped until the way has been
-  clear for ``hold_time`` (an evading command passes the person hold).
+  clear for ``hold_time`` (an evading command passes the person hold). A protective-field stop
+  whose returns all lie on mapped plants or stones (within ``mapped_tol``) does not arm the
+  hold: a plant does not step into the field, and turning away from it is clear at once.
 
 How Nav2 collision monitor's fail-open spots are closed here:
 
@@ -98,6 +100,7 @@ _RANGES: dict[str, tuple[float, float]] = {
     "person_sigma_k": (-1e-12, 5.0),
     "person_accel_std": (-1e-12, 10.0),
     "max_person_sigma": (-1e-12, 5.0),
+    "mapped_tol": (-1e-12, 1.0),
     "evade_below": (-5.0, 5.0),
     "evade_horizon": (0.0, 10.0),
     "evade_min_gap": (-5.0, 5.0),
@@ -149,6 +152,8 @@ class SafetyConfig:
     # the mean prediction stays contact-free)
     evade_gain: float = 0.1  # how much more gap [m] than standing still it must keep
     hold_time: float = 1.0  # clear time before resuming after a stop [s]
+    mapped_tol: float = 0.15  # protective-field returns this close to a mapped plant or stone
+    # surface [m] stop the command but do not arm the hold (0 = every return arms it)
     scan_timeout: float = 0.5  # [s]
     odom_timeout: float = 0.3  # [s]
     cmd_timeout: float = 0.5  # [s]
@@ -334,7 +339,7 @@ class SafetySupervisor:
         # Where the robot is now in the frame the scan was taken in (estimated twist over the
         # scan's age): scan returns are moved into the current robot frame.
         moved = arc_poses((0.0, 0.0, 0.0), float(st.v), float(st.w), np.array([scan_age]))[0]
-        acts = self._scan_rules(v, w, clean, sectors, scan_age, moved, now)
+        acts = self._scan_rules(v, w, clean, sectors, scan_age, moved, now, st.pose)
         acts += self._crop_rule(v, w, st.pose)
         acts += self._people_rule(v, w, st.pose, inp.people, now)
         return acts
@@ -441,10 +446,12 @@ class SafetySupervisor:
         scan_age: float,
         moved: np.ndarray,
         now: float,
+        pose: Pose2D | None = None,
     ) -> list[Action]:
         """Protective field, slowdown band, approach and unknown sectors (robot frame).
 
-        ``moved`` (x, y, yaw) is the current robot pose in the scan's frame.
+        ``moved`` (x, y, yaw) is the current robot pose in the scan's frame; ``pose`` the
+        robot's pose in the field frame (for telling mapped plants from other returns).
         """
         cfg = self.config
         fp = self.footprint
@@ -484,7 +491,8 @@ class SafetySupervisor:
                 s_hit = float(np.partition(first, k)[k])
                 t_hit = float(np.partition(first_t, k)[k])
                 if not moving_v or s_hit <= S:
-                    violated = True
+                    # Stop either way; only returns the map does not explain arm the hold.
+                    violated = not self._all_mapped(pts[hit], pose)
                     acts.append(
                         _stop(
                             Rule.PROTECTIVE_FIELD,
@@ -519,6 +527,19 @@ class SafetySupervisor:
         if moving_v:
             acts += self._unknown_rule(poses[arc_s <= S], sectors, moved)
         return acts
+
+    def _all_mapped(self, pts: np.ndarray, pose: Pose2D | None) -> bool:
+        """Whether every return ``pts`` (robot frame [m]) lies within ``mapped_tol`` of a
+        mapped plant's or stone's surface (False without a map or a pose)."""
+        tol = self.config.mapped_tol
+        if tol <= 0.0 or self._tree is None or pose is None or not len(pts):
+            return False
+        c, s = math.cos(pose.yaw), math.sin(pose.yaw)
+        world = np.column_stack(
+            [pose.x + c * pts[:, 0] - s * pts[:, 1], pose.y + s * pts[:, 0] + c * pts[:, 1]]
+        )
+        d, i = self._tree.query(world)
+        return bool(np.all(np.abs(d - self._radii[i]) <= tol))
 
     def _unknown_rule(self, poses: np.ndarray, sectors: Sectors, moved: np.ndarray) -> list[Action]:
         """Stop when the area swept within S (beyond the current footprint) is unknown."""
