@@ -10,7 +10,7 @@ import json
 from pathlib import Path
 
 from ugv_stack.errors import ModelError
-from ugv_stack.policy.observation import ObservationLayout
+from ugv_stack.policy.observation import DEFAULT_LAYOUT, ObservationLayout
 
 CARD_SCHEMA = 1
 
@@ -42,6 +42,21 @@ def card_layout(card: dict, where: str = "model card") -> ObservationLayout:
         return ObservationLayout.from_dict(card["observation"])
     except (KeyError, TypeError, ValueError) as e:
         raise ModelError(f"{where}: bad observation layout ({e})") from None
+
+
+MAX_PEOPLE_SLOTS = 8
+
+
+def runtime_layout(card_lay: ObservationLayout, where: str = "model card") -> ObservationLayout:
+    """The layout the onboard runtime produces for a card: the default sectors and scaling,
+    with the card's number of people slots (0 to ``MAX_PEOPLE_SLOTS``)."""
+    k = card_lay.people_k
+    if isinstance(k, bool) or not isinstance(k, int) or not 0 <= k <= MAX_PEOPLE_SLOTS:
+        raise ModelError(
+            f"{where}: observation layout: people_k must be an integer 0..{MAX_PEOPLE_SLOTS}, "
+            f"got {k!r}"
+        )
+    return DEFAULT_LAYOUT.with_people(k)
 
 
 def check_layout(card: dict, expected: ObservationLayout, where: str = "model card") -> None:

@@ -16,7 +16,7 @@ from typing import Any
 import numpy as np
 
 from ugv_stack.errors import UserError
-from ugv_stack.policy.card import check_layout
+from ugv_stack.policy.card import check_layout, runtime_layout
 from ugv_stack.policy.splits import EVAL_EPISODE_SEED_OFFSET, EVAL_FIELD_SEEDS
 
 OUTCOMES = ("success", "collision", "crop_contact", "person_contact", "timeout")
@@ -48,8 +48,10 @@ def run_episodes(model: str, kw: dict, seeds: list[int], trajectories: bool = Fa
     from sim.env import FarmNavEnv
     from ugv_stack.policy.onnx_runner import OnnxPolicy
 
-    env = FarmNavEnv(**kw)
     policy = OnnxPolicy(model, expected_layout=None)
+    if "layout" not in kw:  # the environment builds what the runtime would for this card
+        kw = {**kw, "layout": runtime_layout(policy.layout, str(model))}
+    env = FarmNavEnv(**kw)
     check_layout(policy.card, env.layout, model)
     lay = env.layout
     out = []

@@ -12,8 +12,8 @@ from pathlib import Path
 import numpy as np
 
 from ugv_stack.errors import ModelError
-from ugv_stack.policy.card import card_layout, check_layout, read_card
-from ugv_stack.policy.observation import DEFAULT_LAYOUT, ObservationLayout
+from ugv_stack.policy.card import card_layout, check_layout, read_card, runtime_layout
+from ugv_stack.policy.observation import ObservationLayout
 
 DEFAULT_MODEL = Path(__file__).resolve().parent / "models" / "td3_farm.onnx"
 
@@ -24,7 +24,7 @@ class OnnxPolicy:
     def __init__(
         self,
         path: str | Path = DEFAULT_MODEL,
-        expected_layout: ObservationLayout | None = DEFAULT_LAYOUT,
+        expected_layout: ObservationLayout | str | None = "runtime",
         threads: int = 1,
     ) -> None:
         import onnxruntime as ort
@@ -34,6 +34,8 @@ class OnnxPolicy:
             raise ModelError(f"{self.path}: model file not found")
         self.card = read_card(self.path)
         self.layout = card_layout(self.card, str(self.path))
+        if expected_layout == "runtime":  # what the onboard runtime can produce
+            expected_layout = runtime_layout(self.layout, str(self.path))
         if expected_layout is not None:
             check_layout(self.card, expected_layout, str(self.path))
         opts = ort.SessionOptions()
