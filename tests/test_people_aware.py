@@ -117,7 +117,8 @@ def test_no_evasion_when_standing_still_is_safe():
     sup = SafetySupervisor()
     person = _walker((0.5, 1.0), (0.0, 0.0), NOW)
     inp = inputs(now=NOW, people=[person])
-    assert not sup.evades(0.22, 2.0, Pose2D(0, 0, 0), [person], NOW)
+    pred = sup.predict_people([person], NOW, 3.0)
+    assert not sup.evades(0.22, 2.0, Pose2D(0, 0, 0), pred)
     assert sup.decide(Twist(0.22, 2.0, NOW), inp, NOW).scale == 0.0
 
 

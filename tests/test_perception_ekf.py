@@ -167,3 +167,115 @@ def test_predict_to_is_non_destructive():
     # A message stamped before the prediction time still fuses in order.
     msg = Odometry(Header(post.stamp + 0.05), Pose2D(post.pose.x + 0.01, 0.0, 0.0), 0.2, 0.0)
     assert ekf.update_odom(msg) and ekf.counters.reordered == 0
+
+
+class _GenericEKF(OdomEKF):
+    """The earlier formulation, kept as a reference: F, G, Q built per step with numpy, filterpy
+    predict/update on fresh copies, the gate by ``numpy.linalg.solve`` before the update."""
+
+    def _predicted(self, x, P, dt):
+        kf = self._kf
+        c, s = math.cos(x[ekf_mod.YAW]), math.sin(x[ekf_mod.YAW])
+        X, Y, YAW, V, W = range(5)
+        F = np.eye(5)
+        F[X, YAW], F[X, V] = -x[V] * s * dt, c * dt
+        F[Y, YAW], F[Y, V] = x[V] * c * dt, s * dt
+        F[YAW, W] = dt
+        G = np.zeros((5, 2))
+        G[X, 0], G[Y, 0], G[V, 0] = 0.5 * dt * dt * c, 0.5 * dt * dt * s, dt
+        G[YAW, 1], G[W, 1] = 0.5 * dt * dt, dt
+        Q = G @ np.diag([ekf_mod.ACCEL_STD**2, ekf_mod.ALPHA_STD**2]) @ G.T
+        for i in (X, Y, YAW):
+            Q[i, i] += ekf_mod.POSE_DIFFUSION * dt
+        fx = x.copy()
+        fx[X] += x[V] * c * dt
+        fx[Y] += x[V] * s * dt
+        fx[YAW] += x[W] * dt
+        kf.x, kf.P = x.reshape(5, 1).copy(), P.copy()
+        kf.predict(u=(fx - F @ x).reshape(5, 1), B=np.eye(5), F=F, Q=Q)
+        xn = np.asarray(kf.x, dtype=np.float64).reshape(5).copy()
+        xn[YAW] = _wrap(xn[YAW])
+        return xn, np.asarray(kf.P, dtype=np.float64)
+
+    def _apply(self, e, x, P, t0):
+        self._last_was_gated = False
+        xp, Pp = self._predicted(x, P, min(max(e.stamp - t0, 0.0), ekf_mod.MAX_GAP_S))
+        H = np.zeros((len(e.idx), 5))
+        H[np.arange(len(e.idx)), list(e.idx)] = 1.0
+        hx = xp[list(e.idx)]
+        yres = e.z - hx
+        if ekf_mod.YAW in e.idx:
+            k = e.idx.index(ekf_mod.YAW)
+            yres[k] = _wrap(yres[k])
+        S = H @ Pp @ H.T + e.R
+        d2 = float(yres @ np.linalg.solve(S, yres))
+        if not (d2 <= ekf_mod.CHI2_999[len(e.idx)]):
+            self._last_was_gated = True
+            return False
+        kf = self._kf
+        kf.x, kf.P = xp.reshape(5, 1), Pp
+        kf.update((hx + yres).reshape(-1, 1), R=e.R, H=H)
+        xn = np.asarray(kf.x, dtype=np.float64).reshape(5).copy()
+        Pn = 0.5 * (kf.P + kf.P.T)
+        if not (np.all(np.isfinite(xn)) and np.all(np.isfinite(Pn))):
+            self.counters.invalid += 1
+            return False
+        xn[ekf_mod.YAW] = _wrap(xn[ekf_mod.YAW])
+        e.x, e.P = xn, Pn
+        return True
+
+
+def _messy(msgs, seed):
+    """Reordered, duplicated, late, outlier and clock-jump messages mixed into ``msgs``."""
+    rng = np.random.default_rng(seed)
+    out = list(msgs)
+    for i in rng.choice(len(out) - 2, len(out) // 10, replace=False):
+        out[i], out[i + 1] = out[i + 1], out[i]
+    for i in sorted(rng.choice(len(out), len(out) // 20, replace=False), reverse=True):
+        out.insert(i, out[i])
+    for i in sorted(rng.choice(len(out), len(out) // 30, replace=False), reverse=True):
+        m = out[i]
+        if isinstance(m, Odometry):
+            out[i] = Odometry(m.header, Pose2D(m.pose.x + 1.0, m.pose.y, m.pose.yaw), m.v, m.w)
+        else:
+            out[i] = Imu(m.header, m.wz + 3.0, m.wz_variance)
+    for i in sorted(rng.choice(len(out) - 40, len(out) // 30, replace=False), reverse=True):
+        out.insert(i + int(rng.integers(5, 40)), out[i])  # late, inside or beyond the history
+    return out
+
+
+@pytest.mark.parametrize("fuse", [(True, True), (False, True)], ids=["pose+twist", "twist"])
+def test_same_estimates_as_the_generic_formulation(fuse):
+    msgs = measurements(0.2, 0.5, 12.0, seed=7) + [
+        Odometry(Header(20.0, "odom"), Pose2D(5.0, 1.0, 3.1), 0.1, 0.2)  # a gap: re-init
+    ]
+    msgs = _messy(msgs, seed=8)
+    a = OdomEKF(fuse_pose=fuse[0], fuse_twist=fuse[1])
+    b = _GenericEKF(fuse_pose=fuse[0], fuse_twist=fuse[1])
+    for k, m in enumerate(msgs):
+        assert feed(a, [m]) == feed(b, [m])
+        if k % 5 == 0:
+            for t in (None, m.header.stamp + 0.07):
+                sa, sb = a.state(t), b.state(t)
+                assert (sa is None) == (sb is None)
+                if sa is None:
+                    continue
+                assert (sa.pose.x, sa.pose.y, sa.v, sa.w, sa.stamp) == pytest.approx(
+                    (sb.pose.x, sb.pose.y, sb.v, sb.w, sb.stamp), abs=1e-12
+                )
+                assert abs(_wrap(sa.pose.yaw - sb.pose.yaw)) < 1e-12
+                assert np.allclose(sa.cov, sb.cov, rtol=1e-9, atol=1e-15)
+    assert a.counters == b.counters
+    c = a.counters
+    assert c.reordered and c.duplicate and c.late and c.rejected and c.resets >= 2
+
+
+def test_zero_step_predict_is_identity_and_does_not_alias():
+    ekf = OdomEKF()
+    feed(ekf, [m for m in measurements(0.2, 0.3, 1.0, seed=9) if isinstance(m, Odometry)])
+    x, P, _ = ekf._posterior()
+    x0, P0 = x.copy(), P.copy()
+    xp, Pp = ekf._predicted(x, P, 0.0)
+    assert np.array_equal(xp, x0) and np.array_equal(Pp, P0)
+    assert ekf.update_imu(Imu(Header(ekf.stamp, "imu_link"), 0.31, 1e-4))  # same stamp: dt 0
+    assert np.array_equal(x, x0) and np.array_equal(P, P0)  # the earlier posterior is intact

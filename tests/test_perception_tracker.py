@@ -9,7 +9,12 @@ from helpers_safety import raycast
 from ugv_stack.field import load_field
 from ugv_stack.messages import Pose2D
 from ugv_stack.perception.scan import clean_scan
-from ugv_stack.perception.tracker import PeopleTracker, cluster_points
+from ugv_stack.perception.tracker import (
+    PeopleTracker,
+    _NearestCentre,
+    cluster_points,
+    cluster_stats,
+)
 
 SCAN_DT = 0.1  # 10 Hz LiDAR [s]
 BODY_R = 0.25  # simulated person radius [m]
@@ -119,3 +124,81 @@ def test_clusters_split_on_gaps_and_wrap():
     groups = cluster_points(pts, gap=0.2)
     assert sorted(len(g) for g in groups) == [2, 3]  # the last point wraps onto the first
     assert cluster_points(np.zeros((0, 2))) == []
+
+
+@pytest.mark.parametrize("wrap", [True, False])
+def test_cluster_stats_match_the_clusters(wrap):
+    rng = np.random.default_rng(0)
+    for _ in range(200):
+        n = int(rng.integers(0, 40))
+        ang = np.sort(rng.uniform(-np.pi, np.pi, n))
+        r = rng.uniform(0.5, 3.0, n) * np.where(rng.random(n) < 0.2, 2.0, 1.0)
+        pts = np.column_stack([r * np.cos(ang), r * np.sin(ang)])
+        groups = cluster_points(pts, 0.3, wrap=wrap)
+        counts, centroids, extent = cluster_stats(pts, 0.3, wrap=wrap)
+        assert len(groups) == len(counts)
+        for g, c, m, e in zip(groups, counts, centroids, extent, strict=True):
+            p = pts[g]
+            assert c == len(g)
+            assert np.allclose(m, p.mean(axis=0), rtol=0, atol=1e-12)
+            assert e == pytest.approx(np.hypot(*(p.max(axis=0) - p.min(axis=0))), abs=1e-12)
+
+
+def test_bucketed_nearest_centre_matches_the_kd_tree():
+    from scipy.spatial import cKDTree
+
+    fm = load_field("deploy/fields/demo_field.yaml")
+    rng = np.random.default_rng(1)
+    for centers in (fm.static_circles()[0], rng.uniform(0, 10, (200, 2)), np.zeros((1, 2))):
+        tree, grid = cKDTree(centers), _NearestCentre(centers, 0.05, 1.5)
+        radii = rng.uniform(0.05, 0.3, len(centers))
+        for _ in range(50):
+            bound = float(rng.uniform(0.05, 1.5))
+            pts = rng.uniform(-2, 12, (300, 2))
+            d1, i1 = tree.query(pts, k=1, distance_upper_bound=bound)
+            d2, i2 = grid.query(pts, bound)
+            ok = np.isfinite(d1)
+            assert np.array_equal(ok, np.isfinite(d2))
+            assert np.array_equal(i1[ok], i2[ok]) and np.allclose(d1[ok], d2[ok], atol=1e-12)
+            tol = rng.uniform(0, max(bound - radii.max(), 0.0), len(pts))
+            hit = np.zeros(len(pts), bool)
+            hit[ok] = d1[ok] <= radii[i1[ok]] + tol[ok]
+            assert np.array_equal(grid.hits(pts, bound, radii, tol), hit)
+        assert not grid.covers(1.6) and grid.covers(1.5)  # past the tables: the k-d tree
+        nan = np.full((2, 2), np.nan)  # a NaN point has no nearest centre
+        assert not grid.hits(nan, 0.5, radii, np.zeros(2)).any()
+        assert np.isinf(grid.query(nan, 0.5)[0]).all()
+
+
+def test_tracker_same_tracks_with_kd_tree_static_mask():
+    """The bucketed static mask is an exact replacement for the k-d tree query."""
+    fm = load_field("deploy/fields/demo_field.yaml")
+    centers, radii = fm.static_circles()
+    circles = [(x, y, r) for (x, y), r in zip(centers, radii, strict=True)]
+    a, b = PeopleTracker(fm), PeopleTracker(fm)
+    b._grid = None  # the k-d tree path
+    for k in range(40):
+        t = k * SCAN_DT
+        pose = Pose2D(3.0 + 0.005 * k, 2.0, 0.3 + 0.005 * k)
+        people = [(5.0, 2.0 + 0.01 * k, BODY_R)]
+        clean = clean_scan(raycast(circles + people, pose, stamp=t, range_max=8.0))
+        assert np.array_equal(
+            a._static_mask(a._world_points(clean, pose), (pose.x, pose.y)),
+            b._static_mask(b._world_points(clean, pose), (pose.x, pose.y)),
+        )
+        ta, tb = a.update(clean, pose, t), b.update(clean, pose, t)
+        assert [x.id for x in ta] == [x.id for x in tb]
+        for x, y in zip(ta, tb, strict=True):
+            assert np.array_equal(x.position, y.position) and np.array_equal(x.cov, y.cov)
+    assert len(a.tracks()) >= 1
+
+
+def test_track_snapshots_do_not_alias_filter_state():
+    tr = PeopleTracker()
+    run(tr, lambda t: [(2.0 + 0.5 * t, 1.0)], lambda t: Pose2D(0.0, 0.0, 0.0), 8)
+    (snap,) = tr.tracks(stamp=0.75)
+    x_before = tr._tracks[0].kf.x.copy()
+    snap.position[:] = 99.0
+    snap.cov[:] = 99.0
+    assert np.array_equal(tr._tracks[0].kf.x, x_before)
+    assert tr.tracks()[0].position[0] != 99.0

@@ -10,7 +10,7 @@ import math
 
 import numpy as np
 from helpers_safety import inputs
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 
 from ugv_stack.field import CropRow, FieldMap
@@ -69,6 +69,15 @@ plant = st.tuples(st.floats(0.15, 0.8), st.floats(-math.pi, math.pi), st.floats(
     v=st.floats(-0.22, 0.22),
     w=st.floats(-2.84, 2.84),
     kind=st.sampled_from(["circle", "box"]),
+)
+@example(  # found by hypothesis: a creep below MOVE_EPS, 0.02 m from a plant's clearance
+    plants=[(0.21875, 0.0, 0.09375)],
+    x=1.0,
+    y=1.0,
+    yaw=2.0,
+    v=-6.103515625e-05,
+    w=0.0,
+    kind="circle",
 )
 def test_no_let_through_command_hits_a_plant(plants, x, y, yaw, v, w, kind):
     pts = [(x + d * math.cos(b), y + d * math.sin(b), r) for d, b, r in plants]

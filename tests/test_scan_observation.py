@@ -135,3 +135,39 @@ def test_far_returns_are_invalid_unless_opted_in():
     assert not clean_scan(scan, max_range=3.5).valid[0]
     c = clean_scan(scan, max_range=3.5, far_is_free=True)
     assert c.valid[0] and c.free[0] and c.ranges[0] == 3.5
+
+
+def test_cached_geometry_tables_give_the_uncached_result():
+    from ugv_stack.perception.scan import CleanScan, beam_angles
+
+    rng = np.random.default_rng(0)
+    for n, amin, inc in (
+        (360, 0.0, 2 * math.pi / 360),
+        (217, -2.0, 0.0171),
+        (720, math.pi, -0.0087),
+    ):
+        r = rng.uniform(0.1, 4.0, n)
+        r[rng.choice(n, 30)] = np.nan
+        r[rng.choice(n, 20)] = np.inf
+        clean = clean_scan(_scan(r, amin, inc), yaw_offset=0.2)
+        assert clean.angles is beam_angles(n, amin, inc, 0.2)  # shared table ...
+        assert not clean.angles.flags.writeable  # ... that nobody can change
+        fresh = CleanScan(
+            clean.angles.copy(), clean.ranges, clean.valid, clean.free, clean.range_max, 1.0
+        )
+        for ns, fov in ((40, 2 * math.pi), (24, math.radians(270)), (7, 1.0)):
+            a, b = scan_sectors(clean, ns, fov), scan_sectors(fresh, ns, fov)  # cached, not
+            for f in ("minima", "invalid_fraction", "unknown", "centers"):
+                assert np.array_equal(getattr(a, f), getattr(b, f))
+            ref_k = np.floor((fresh.angles + fov / 2) / (fov / ns)).astype(int)
+            if fov >= 2 * math.pi - 1e-9:
+                ref_k %= ns
+            inside = (ref_k >= 0) & (ref_k < ns)
+            ref_min = np.full(ns, np.inf)
+            np.minimum.at(
+                ref_min, ref_k[inside], np.where(clean.valid, clean.ranges, np.inf)[inside]
+            )
+            expect = np.where(
+                np.isfinite(ref_min), np.minimum(ref_min, clean.range_max), clean.range_max
+            )
+            assert np.array_equal(a.minima, expect)

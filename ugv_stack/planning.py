@@ -8,11 +8,14 @@ blocked when its centre is closer than ``inflation`` to a plant, stone or fence 
 
 from __future__ import annotations
 
+import functools
 import heapq
 import math
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.sparse import csr_matrix
+from scipy.sparse.csgraph import dijkstra
 
 from ugv_stack.field import FieldMap
 
@@ -61,6 +64,86 @@ def build_grid(
 
 
 _MOVES = [(1, 0), (-1, 0), (0, 1), (0, -1), (1, 1), (1, -1), (-1, 1), (-1, -1)]
+_SQRT2 = 1.4142135623730951
+_GRAPH_CACHE: dict[bytes, tuple] = {}
+_GRAPH_CACHE_SIZE = 4
+
+
+def _step_costs(
+    grid: Grid, prefer_clear_m: float, extra_cost: np.ndarray | None
+) -> list[np.ndarray]:
+    """Per move in ``_MOVES`` order, the (nx, ny) cost of stepping from each cell to its
+    neighbour (NaN where the move is not allowed: off the grid, into a blocked cell, or cutting
+    a blocked corner). The same float arithmetic as the reference expansion:
+    ``step * (1 + penalty[neighbour])``."""
+    free, clr = grid.free, grid.clearance
+    penalty = np.where(clr < prefer_clear_m, (prefer_clear_m - clr) / prefer_clear_m * 2.0, 0.0)
+    if extra_cost is not None:
+        penalty = penalty + np.maximum(extra_cost, 0.0)
+    nx, ny = free.shape
+    pad = np.zeros((nx + 2, ny + 2), bool)
+    pad[1:-1, 1:-1] = free
+    ppad = np.zeros((nx + 2, ny + 2))
+    ppad[1:-1, 1:-1] = penalty
+
+    def shifted(a, di, dj):
+        return a[1 + di : 1 + di + nx, 1 + dj : 1 + dj + ny]
+
+    out = []
+    for di, dj in _MOVES:
+        ok = free & shifted(pad, di, dj)
+        if di and dj:
+            ok &= shifted(pad, di, 0) & shifted(pad, 0, dj)
+        step = _SQRT2 if di and dj else 1.0
+        out.append(np.where(ok, step * (1.0 + shifted(ppad, di, dj)), np.nan))
+    return out
+
+
+def _graph(grid: Grid, prefer_clear_m: float, extra_cost: np.ndarray | None) -> tuple:
+    """The grid's 8-connected graph over flat cell indices ``k = i * ny + j``: cell ``k``'s
+    moves (in ``_MOVES`` order) go to ``nbr[off[k]:off[k + 1]]`` at costs ``cst[...]``, plus the
+    reversed graph as a sparse matrix; cached per grid content, ``prefer_clear_m`` and
+    ``extra_cost``."""
+    extra = None if extra_cost is None else np.asarray(extra_cost, dtype=np.float64)
+    key = b"".join(
+        [
+            np.asarray(grid.free.shape, np.int64).tobytes(),
+            np.float64(prefer_clear_m).tobytes(),
+            np.packbits(grid.free).tobytes(),
+            np.asarray(grid.clearance, np.float64).tobytes(),
+            b"-" if extra is None else b"+" + extra.tobytes(),
+        ]
+    )
+    hit = _GRAPH_CACHE.get(key)
+    if hit is not None:
+        return hit
+    nx, ny = grid.free.shape
+    costs = np.stack([c.ravel() for c in _step_costs(grid, prefer_clear_m, extra)], axis=1)
+    offsets = np.array([di * ny + dj for di, dj in _MOVES])
+    allowed = ~np.isnan(costs)  # (N, 8)
+    src, move = np.nonzero(allowed)  # row-major: per cell, moves in _MOVES order
+    dst = src + offsets[move]
+    w = costs[src, move]
+    # Adjacency in CSR form as flat Python lists (cell k's moves: nbr/cst[off[k]:off[k + 1]]):
+    # a handful of objects for the garbage collector, not one tuple per move.
+    off = [0, *np.cumsum(allowed.sum(axis=1)).tolist()]
+    nbr, cst = dst.tolist(), w.tolist()
+    # The reversed graph (edge n -> k for each move k -> n) for the cost-to-go search.
+    fin = np.isfinite(w)
+    reverse = csr_matrix((w[fin], (dst[fin], src[fin])), shape=(nx * ny, nx * ny))
+    hit = (off, nbr, cst, nx, ny, reverse)
+    if len(_GRAPH_CACHE) >= _GRAPH_CACHE_SIZE:
+        _GRAPH_CACHE.clear()
+    _GRAPH_CACHE[key] = hit
+    return hit
+
+
+@functools.lru_cache(maxsize=4)
+def _hypot_table(nx: int, ny: int) -> np.ndarray:
+    """``math.hypot(a, b)`` for 0 <= a < nx, 0 <= b < ny (numpy's hypot can differ by an ulp)."""
+    t = np.array([[math.hypot(a, b) for b in range(ny)] for a in range(nx)]).reshape(nx, ny)
+    t.flags.writeable = False
+    return t
 
 
 def astar(
@@ -77,7 +160,84 @@ def astar(
     centres. Start and goal in blocked cells snap to the nearest free cell within ``snap_m``
     (the path then ends at that cell's centre, never inside the obstacle). ``extra_cost`` (the
     grid's shape, >= 0) adds a per-cell cost, e.g. to keep off people's walking lines.
+
+    The graph (moves and their costs) is built once per grid and costs and cached; the search
+    is the reference A* (Euclidean heuristic, ties broken by cell index) on flat indices, so it
+    returns the same path as :func:`astar_reference`.
     """
+    s = _snap(grid, *grid.cell(*start), snap_m)
+    g = _snap(grid, *grid.cell(*goal), snap_m)
+    if s is None or g is None:
+        return None
+    off, nbr, cst, nx, ny, reverse = _graph(grid, prefer_clear_m, extra_cost)
+    src, dst = s[0] * ny + s[1], g[0] * ny + g[1]
+    # Exact cost-to-go to the goal (scipy's C Dijkstra on the reversed graph). A relaxation
+    # whose cost so far plus cost-to-go exceeds the optimum (beyond float noise) cannot lie on
+    # an optimal path, so it is skipped: the search then expands little more than the optimal
+    # corridor, and every node on it gets the same distance and parent as in the full search.
+    # The search radius starts near the straight-line cost and grows until it reaches the start
+    # (exact within the radius; beyond it the cost-to-go exceeds the optimum anyway).
+    gi, gj = g
+    hyp = _hypot_table(nx, ny)  # math.hypot(di, dj): the reference's heuristic, bit for bit
+    limit, reached = 2.0 * float(hyp[abs(s[0] - gi), abs(s[1] - gj)]) + 10.0, -1
+    while True:
+        to_go = dijkstra(reverse, directed=True, indices=dst, limit=limit)
+        best = float(to_go[src])
+        if math.isfinite(best):
+            break
+        n_reached = int(np.isfinite(to_go).sum())
+        if n_reached == reached:  # nothing new within the larger radius: unreachable
+            return None
+        limit, reached = 3.0 * limit, n_reached
+    bound = best + 1e-9 * max(1.0, best)
+    to_go = to_go.tolist()
+    h = hyp[np.abs(np.arange(nx) - gi)][:, np.abs(np.arange(ny) - gj)].ravel()
+    inf = math.inf
+    dist = [inf] * (nx * ny)
+    dist[src] = 0.0
+    parent = [-1] * (nx * ny)
+    closed = bytearray(nx * ny)
+    heap = [(float(h[src]), 0.0, src)]
+    pop, push = heapq.heappop, heapq.heappush
+    while heap:
+        _, d, c = pop(heap)
+        if closed[c]:
+            continue
+        if c == dst:
+            break
+        closed[c] = 1
+        for e in range(off[c], off[c + 1]):
+            n = nbr[e]
+            nd = d + cst[e]
+            if nd < dist[n] and nd + to_go[n] <= bound:
+                dist[n] = nd
+                parent[n] = c
+                push(heap, (nd + float(h[n]), nd, n))
+    if dist[dst] == inf:
+        return None
+    cells = [dst]
+    while cells[-1] != src:
+        cells.append(parent[cells[-1]])
+    cells.reverse()
+    k = np.array(cells)
+    res = grid.resolution
+    pts = np.column_stack([(k // ny + 0.5) * res, (k % ny + 0.5) * res])
+    if grid.free[grid.cell(*start)]:
+        pts[0] = start
+    if grid.free[grid.cell(*goal)]:
+        pts[-1] = goal
+    return pts
+
+
+def astar_reference(
+    grid: Grid,
+    start: tuple[float, float],
+    goal: tuple[float, float],
+    prefer_clear_m: float = 0.35,
+    snap_m: float = 0.3,
+    extra_cost: np.ndarray | None = None,
+) -> np.ndarray | None:
+    """The straightforward A* that :func:`astar` reproduces (kept for tests and reference)."""
     s = _snap(grid, *grid.cell(*start), snap_m)
     g = _snap(grid, *grid.cell(*goal), snap_m)
     if s is None or g is None:
@@ -156,14 +316,17 @@ def lookahead_point(
     """
     p = np.asarray(position, dtype=np.float64)
     window = path[progress : progress + 40]
-    k = progress + int(np.argmin(np.linalg.norm(window - p, axis=1)))
+    d = window - p
+    k = progress + int(np.argmin(d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1]))  # nearest vertex
     remaining = lookahead
-    cur = path[k]
-    for m in range(k, len(path) - 1):
-        seg = path[m + 1] - path[m]
-        seg_len = float(np.linalg.norm(seg))
-        if seg_len >= remaining:
-            return path[m] + seg * (remaining / max(seg_len, 1e-12)), k
-        remaining -= seg_len
-        cur = path[m + 1]
-    return cur.copy(), k
+    m = k
+    chunk = 16  # segments measured per numpy call (about 1.6 m of a 0.1 m grid path)
+    while m < len(path) - 1:
+        seg = np.diff(path[m : m + chunk + 1], axis=0)
+        lens = np.sqrt(seg[:, 0] * seg[:, 0] + seg[:, 1] * seg[:, 1]).tolist()
+        for i, seg_len in enumerate(lens):
+            if seg_len >= remaining:
+                return path[m + i] + seg[i] * (remaining / max(seg_len, 1e-12)), k
+            remaining -= seg_len
+        m += len(lens)
+    return path[-1].copy(), k

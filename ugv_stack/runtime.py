@@ -99,6 +99,7 @@ class RuntimeConfig:
     v_deadband_mps: float = 0.0  # policy speeds below this are a pure rotation [m/s]
     evade: bool = True  # step out of the way of a person predicted to walk into the robot
     evade_tries: int = 3  # best-ranked evasion candidates offered to the supervisor per tick
+    evade_approach_m: float = 0.3  # evade only people predicted to come this much closer [m]
 
 
 @dataclass
@@ -348,17 +349,24 @@ class Runtime:
         the supervisor still decides each (its ``evade`` rule)."""
         sup = self.supervisor
         h, below = sup.config.evade_horizon, sup.config.evade_below
-        stand, _ = sup.person_gap(0.0, 0.0, pose, tracks, now, horizon=h)
+        pred = sup.predict_people(tracks, now, h)
+        if pred is None or pred.q is None:
+            return None
+        # Only people walking at the robot: their predicted centre comes this much closer.
+        d = np.hypot(pred.q[..., 0] - pose.x, pred.q[..., 1] - pose.y)  # (T, K)
+        if not np.any(d[:, 0] - d.min(axis=1) >= self.cfg.evade_approach_m):
+            return None
+        stand, _ = sup.gap_from(pred, 0.0, 0.0, pose, h)
         if not stand < below:
             return None
         keep = stand
         if current.scale > 0.0:
-            keep, _ = sup.person_gap(current.twist.v, current.twist.w, pose, tracks, now, h)
+            keep, _ = sup.gap_from(pred, current.twist.v, current.twist.w, pose, h)
             if keep >= below:
                 return None
         scored = []
         for v, w in EVADE_CANDIDATES:
-            gap, _ = sup.person_gap(v, w, pose, tracks, now, horizon=h)
+            gap, _ = sup.gap_from(pred, v, w, pose, h)
             if gap > keep:
                 scored.append((-gap, v, w))
         for _, v, w in sorted(scored)[: self.cfg.evade_tries]:

@@ -17,6 +17,10 @@ residual is wrapped to (-pi, pi].
 Built on filterpy's ``KalmanFilter`` (the nonlinear mean enters as the control term, the
 Jacobian F propagates P): its ``ExtendedKalmanFilter.update`` calls ``scipy.linalg.inv``, which
 costs about 0.7 ms per 5x5 inverse with SciPy 1.17 here against 6 us for ``numpy.linalg.inv``.
+Per message there is one filterpy ``predict`` (skipped when the step is zero, e.g. the IMU sample
+stamped with the odometry message just fused: F = I, Q = 0) and one ``update``, with F, Q, H and
+the control buffer preallocated and filled in place; the gate reuses the innovation ``y`` and
+``S^-1`` that the update computes (a gated update is discarded), so S is inverted once.
 
 Robustness, all counted in :class:`EkfCounters`:
 
@@ -104,6 +108,10 @@ class _Entry:
     idx: tuple[int, ...]
     x: np.ndarray = field(repr=False, default=None)  # posterior after this entry
     P: np.ndarray = field(repr=False, default=None)
+    yaw_row: int = field(init=False, repr=False, default=-1)  # row of YAW in idx, -1 if none
+
+    def __post_init__(self) -> None:
+        self.yaw_row = self.idx.index(YAW) if YAW in self.idx else -1
 
 
 def _wrap(a: float) -> float:
@@ -112,14 +120,34 @@ def _wrap(a: float) -> float:
 
 def _var(cov: np.ndarray | None, i: int, default_std: float) -> float:
     """Variance from a covariance diagonal entry, or the default when missing/zero/non-finite."""
+    return _vars(cov, ((i, default_std),))[0]
+
+
+def _vars(cov, entries: tuple[tuple[int, float], ...]) -> list[float]:
+    """:func:`_var` for several ``(i, default_std)`` entries, converting ``cov`` once."""
+    arr = None
     if cov is not None:
         try:
-            v = float(np.asarray(cov, dtype=np.float64)[i, i])
-        except (IndexError, TypeError, ValueError):
-            v = float("nan")
-        if math.isfinite(v) and v > 0.0:
-            return max(v, MIN_VAR)
-    return default_std**2
+            arr = np.asarray(cov, dtype=np.float64)
+        except (TypeError, ValueError):
+            arr = None
+    out = []
+    for i, default_std in entries:
+        v = math.nan
+        if arr is not None:
+            try:
+                v = float(arr[i, i])
+            except (IndexError, TypeError, ValueError):
+                v = math.nan
+        out.append(max(v, MIN_VAR) if math.isfinite(v) and v > 0.0 else default_std**2)
+    return out
+
+
+def _selector(idx: tuple[int, ...]) -> np.ndarray:
+    """H that selects the state entries ``idx`` (rows in that order)."""
+    H = np.zeros((len(idx), DIM_X))
+    H[np.arange(len(idx)), list(idx)] = 1.0
+    return H
 
 
 class OdomEKF:
@@ -135,6 +163,12 @@ class OdomEKF:
         self.fuse_twist = fuse_twist
         self.counters = EkfCounters()
         self._kf = KalmanFilter(dim_x=DIM_X, dim_z=1)  # numpy inv; see the module docstring
+        # Preallocated, filled in place per step (filterpy never keeps references to them).
+        self._F = np.eye(DIM_X)
+        self._Q = np.zeros((DIM_X, DIM_X))
+        self._u = np.zeros((DIM_X, 1))
+        self._H: dict[tuple[int, ...], np.ndarray] = {}
+        self._R: dict[tuple[float, ...], np.ndarray] = {}
         self._base_x: np.ndarray | None = None  # state before the first history entry
         self._base_P: np.ndarray | None = None
         self._base_t = -math.inf
@@ -142,6 +176,18 @@ class OdomEKF:
         self._gated_in_row = 0
         self._last_was_gated = False
         self._I = np.eye(DIM_X)
+
+    def _diag(self, variances: list[float]) -> np.ndarray:
+        """Diagonal R, shared between messages with the same variances (read-only)."""
+        key = tuple(variances)
+        R = self._R.get(key)
+        if R is None:
+            R = np.diag(variances)
+            R.flags.writeable = False
+            if len(self._R) >= 16:
+                self._R.clear()
+            self._R[key] = R
+        return R
 
     # -- public API -------------------------------------------------------------------
     @property
@@ -159,17 +205,13 @@ class OdomEKF:
             return False
         idx = (X, Y, YAW) * self.fuse_pose + (V, W) * self.fuse_twist
         z = full[list(idx)]
-        if not (math.isfinite(t) and np.all(np.isfinite(z))):
+        if not (math.isfinite(t) and np.isfinite(z).all()):
             self.counters.invalid += 1
             return False
-        var = {
-            X: _var(msg.pose_covariance, 0, ODOM_POS_STD),
-            Y: _var(msg.pose_covariance, 1, ODOM_POS_STD),
-            YAW: _var(msg.pose_covariance, 2, ODOM_YAW_STD),
-            V: _var(msg.twist_covariance, 0, ODOM_V_STD),
-            W: _var(msg.twist_covariance, 2, ODOM_W_STD),
-        }
-        R = np.diag([var[i] for i in idx])
+        pv = _vars(msg.pose_covariance, ((0, ODOM_POS_STD), (1, ODOM_POS_STD), (2, ODOM_YAW_STD)))
+        tv = _vars(msg.twist_covariance, ((0, ODOM_V_STD), (2, ODOM_W_STD)))
+        var = dict(zip((X, Y, YAW, V, W), pv + tv, strict=True))
+        R = self._diag([var[i] for i in idx])
         if YAW in idx:
             z[idx.index(YAW)] = _wrap(z[idx.index(YAW)])
         if not self.initialized or self._is_jump(t):
@@ -203,7 +245,7 @@ class OdomEKF:
         if not self.initialized:
             self.counters.uninitialised += 1
             return False
-        return self._insert(_Entry(t, "imu", np.array([wz]), np.array([[var]]), (W,)))
+        return self._insert(_Entry(t, "imu", np.array([wz]), self._diag([var]), (W,)))
 
     def predict_to(self, t: float) -> EstimatedState | None:
         """The estimate extrapolated to ``t`` [s] (at most MAX_PREDICT_S ahead); None if empty.
@@ -255,60 +297,83 @@ class OdomEKF:
         self.counters.resets += 1
 
     def _predicted(self, x: np.ndarray, P: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
-        """Prior after ``dt`` [s]: filterpy's KalmanFilter predict, F and Q linearised at ``x``."""
-        kf = self._kf
-        c, s = math.cos(x[YAW]), math.sin(x[YAW])
-        F = np.eye(DIM_X)
-        F[X, YAW], F[X, V] = -x[V] * s * dt, c * dt
-        F[Y, YAW], F[Y, V] = x[V] * c * dt, s * dt
+        """Prior after ``dt`` [s]: filterpy's KalmanFilter predict, F and Q linearised at ``x``.
+
+        ``dt <= 0`` is the identity (F = I, Q = 0): ``(x, P)`` are returned as they are (callers
+        never modify them in place).
+        """
+        if not dt > 0.0:
+            return x, P
+        yaw, v, w = float(x[YAW]), float(x[V]), float(x[W])
+        c, s = math.cos(yaw), math.sin(yaw)
+        F = self._F  # identity except the entries written here
+        F[X, YAW], F[X, V] = -v * s * dt, c * dt
+        F[Y, YAW], F[Y, V] = v * c * dt, s * dt
         F[YAW, W] = dt
-        G = np.zeros((DIM_X, 2))
-        G[X, 0], G[Y, 0], G[V, 0] = 0.5 * dt * dt * c, 0.5 * dt * dt * s, dt
-        G[YAW, 1], G[W, 1] = 0.5 * dt * dt, dt
-        Q = G @ np.diag([ACCEL_STD**2, ALPHA_STD**2]) @ G.T
-        Q[X, X] += POSE_DIFFUSION * dt
-        Q[Y, Y] += POSE_DIFFUSION * dt
-        Q[YAW, YAW] += POSE_DIFFUSION * dt
+        # Q = G diag(ACCEL_STD^2, ALPHA_STD^2) G' + pose diffusion, G = d(x')/d(a, alpha):
+        # G[:, 0] = (dt^2/2 cos, dt^2/2 sin, 0, dt, 0), G[:, 1] = (0, 0, dt^2/2, 0, dt).
+        h = 0.5 * dt * dt
+        gx, gy = h * c, h * s
+        qa, qw = ACCEL_STD**2, ALPHA_STD**2
+        Q = self._Q
+        Q[X, X] = gx * qa * gx + POSE_DIFFUSION * dt
+        Q[Y, Y] = gy * qa * gy + POSE_DIFFUSION * dt
+        Q[X, Y] = Q[Y, X] = gx * qa * gy
+        Q[X, V] = Q[V, X] = gx * qa * dt
+        Q[Y, V] = Q[V, Y] = gy * qa * dt
+        Q[V, V] = dt * qa * dt
+        Q[YAW, YAW] = h * qw * h + POSE_DIFFUSION * dt
+        Q[YAW, W] = Q[W, YAW] = h * qw * dt
+        Q[W, W] = dt * qw * dt
         # Exact unicycle mean f(x) through the control term: x' = F x + I (f(x) - F x).
-        fx = x.copy()
-        fx[X] += x[V] * c * dt
-        fx[Y] += x[V] * s * dt
-        fx[YAW] += x[W] * dt
-        kf.x, kf.P = x.reshape(DIM_X, 1).copy(), P.copy()
-        kf.predict(u=(fx - F @ x).reshape(DIM_X, 1), B=self._I, F=F, Q=Q)
-        xn = np.asarray(kf.x, dtype=np.float64).reshape(DIM_X).copy()
+        u = self._u
+        u[:, 0] = x
+        u[X, 0] += v * c * dt
+        u[Y, 0] += v * s * dt
+        u[YAW, 0] += w * dt
+        xc = x.reshape(DIM_X, 1)
+        u -= F @ xc
+        kf = self._kf
+        kf.x, kf.P = xc, P
+        kf.predict(u=u, B=self._I, F=F, Q=Q)
+        xn = kf.x.reshape(DIM_X)  # a new array (filterpy does not modify x in place)
         xn[YAW] = _wrap(xn[YAW])
-        return xn, np.asarray(kf.P, dtype=np.float64)
+        return xn, kf.P
 
     def _apply(self, e: _Entry, x: np.ndarray, P: np.ndarray, t0: float) -> bool:
-        """Predict (x, P) from ``t0`` to ``e.stamp``, gate and update; stores the posterior."""
+        """Predict (x, P) from ``t0`` to ``e.stamp``, gate and update; stores the posterior.
+
+        One filterpy update; the Mahalanobis gate uses the innovation and ``S^-1`` it computed,
+        and a gated update is discarded (the filter object is scratch: state lives in entries).
+        """
         self._last_was_gated = False
         xp, Pp = self._predicted(x, P, min(max(e.stamp - t0, 0.0), MAX_GAP_S))
-        H = np.zeros((len(e.idx), DIM_X))
-        H[np.arange(len(e.idx)), list(e.idx)] = 1.0
-        hx = xp[list(e.idx)]
-        yres = e.z - hx
-        if YAW in e.idx:
-            k = e.idx.index(YAW)
+        H = self._H.get(e.idx)
+        if H is None:
+            H = self._H[e.idx] = _selector(e.idx)
+        # The residual is linear except for yaw: present z with its yaw unwrapped around the
+        # prior so that filterpy's z - H x is the wrapped residual.
+        z = xp[list(e.idx)]
+        yres = e.z - z
+        if e.yaw_row >= 0:
+            k = e.yaw_row
             yres[k] = _wrap(yres[k])
-        S = H @ Pp @ H.T + e.R
+        z += yres
+        kf = self._kf
+        kf.x, kf.P = xp.reshape(DIM_X, 1), Pp
         try:
-            d2 = float(yres @ np.linalg.solve(S, yres))
+            kf.update(z.reshape(-1, 1), R=e.R, H=H)
+            y = kf.y
+            d2 = float((y.T @ kf.SI @ y)[0, 0])
         except np.linalg.LinAlgError:
             d2 = math.inf
         if not (d2 <= CHI2_999[len(e.idx)]):
             self._last_was_gated = True
             return False
-        kf = self._kf
-        kf.x, kf.P = xp.reshape(DIM_X, 1), Pp
-
-        # The residual is linear except for yaw: present z with its yaw unwrapped around the
-        # prior so that filterpy's z - H x is the wrapped residual.
-        z = (hx + yres).reshape(-1, 1)
-        kf.update(z, R=e.R, H=H)
-        xn = np.asarray(kf.x, dtype=np.float64).reshape(DIM_X).copy()
-        Pn = 0.5 * (kf.P + kf.P.T)
-        if not (np.all(np.isfinite(xn)) and np.all(np.isfinite(Pn))):
+        xn = kf.x.reshape(DIM_X)  # new arrays, owned by this entry
+        Pn = kf.P
+        Pn = 0.5 * (Pn + Pn.T)
+        if not (np.isfinite(xn).all() and np.isfinite(Pn).all()):
             self.counters.invalid += 1
             return False
         xn[YAW] = _wrap(xn[YAW])

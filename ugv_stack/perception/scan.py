@@ -53,6 +53,28 @@ class Sectors:
     range_max: float
 
 
+_CACHE_SIZE = 8  # scan geometries remembered (one per LiDAR / yaw offset in practice)
+_angle_cache: dict[tuple[int, float, float, float], np.ndarray] = {}
+_sector_cache: dict[tuple[int, int, float], tuple] = {}
+
+
+def beam_angles(n: int, angle_min: float, angle_increment: float, yaw_offset: float = 0.0):
+    """Robot-frame beam angles [rad], wrapped to [-pi, pi); cached per scan geometry.
+
+    The array is shared between scans of the same geometry and is read-only.
+    """
+    key = (n, float(angle_min), float(angle_increment), float(yaw_offset))
+    a = _angle_cache.get(key)
+    if a is None:
+        a = angle_min + angle_increment * np.arange(n) + yaw_offset
+        a = (a + np.pi) % (2 * np.pi) - np.pi
+        a.flags.writeable = False
+        if len(_angle_cache) >= _CACHE_SIZE:
+            _angle_cache.clear()
+        _angle_cache[key] = a
+    return a
+
+
 def clean_scan(
     scan: Scan,
     *,
@@ -67,6 +89,7 @@ def clean_scan(
     100 m although the sensor reaches 8 m). ``far_is_free`` treats finite returns beyond the
     driver's ``range_max`` as free space instead of invalid (some RPLIDAR drivers report 18 m
     returns with range_max 12 m); off by default, as REP-117 says they are invalid.
+    The returned ``angles`` array is cached per scan geometry (shared, read-only).
     """
     r = np.asarray(scan.ranges, dtype=np.float64)
     n = len(r)
@@ -79,19 +102,45 @@ def clean_scan(
         return CleanScan(
             empty, empty, empty.astype(bool), empty.astype(bool), rmax, scan.header.stamp
         )
-    angles = scan.angle_min + scan.angle_increment * np.arange(n) + yaw_offset
-    angles = (angles + np.pi) % (2 * np.pi) - np.pi
+    angles = beam_angles(n, scan.angle_min, scan.angle_increment, yaw_offset)
     far_limit = np.inf if far_is_free else float(scan.range_max)
-    free = np.isposinf(r) | (np.isfinite(r) & (r > rmax) & (r <= far_limit))
-    too_close = np.isneginf(r)
     with np.errstate(invalid="ignore"):
-        in_range = np.isfinite(r) & (r > 0) & (r >= max(rmin, self_radius)) & (r <= rmax)
-    out = np.full(n, np.nan)
-    out[in_range] = r[in_range]
+        finite = np.isfinite(r)
+        free = np.isposinf(r) | (finite & (r > rmax) & (r <= far_limit))
+        too_close = np.isneginf(r)
+        in_range = finite & (r > 0) & (r >= max(rmin, self_radius)) & (r <= rmax)
+    out = np.where(in_range, r, np.nan)
     out[free] = rmax
     out[too_close] = max(rmin, 0.0)
     valid = in_range | free | too_close
     return CleanScan(angles, out, valid, free & ~in_range, rmax, scan.header.stamp)
+
+
+def _sector_bins(angles: np.ndarray, n_sectors: int, fov: float) -> tuple:
+    """Per-geometry sector binning of ``angles``, cached for the shared angle tables:
+    (beams inside the fov, their order sorted by sector, segment starts, sectors present,
+    beam count per sector)."""
+    key = (id(angles), n_sectors, float(fov))
+    hit = _sector_cache.get(key)
+    if hit is not None and hit[0] is angles:
+        return hit[1]
+    width = fov / n_sectors
+    k = np.floor((angles + fov / 2) / width).astype(np.int64)
+    if fov >= 2 * math.pi - 1e-9:
+        k %= n_sectors
+    inside = (k >= 0) & (k < n_sectors)
+    idx = np.flatnonzero(inside)
+    order = idx[np.argsort(k[idx], kind="stable")]
+    ks = k[order]
+    starts = np.flatnonzero(np.r_[True, ks[1:] != ks[:-1]]) if len(ks) else np.zeros(0, int)
+    present = ks[starts]
+    counts = np.bincount(ks, minlength=n_sectors)
+    bins = (order, starts, present, counts)
+    if not angles.flags.writeable:  # a shared table from beam_angles: worth keeping
+        if len(_sector_cache) >= _CACHE_SIZE:
+            _sector_cache.clear()
+        _sector_cache[key] = (angles, bins)
+    return bins
 
 
 def scan_sectors(
@@ -106,19 +155,17 @@ def scan_sectors(
     minima = np.full(n_sectors, clean.range_max)
     invalid_fraction = np.ones(n_sectors)
     if len(clean.angles):
-        k = np.floor((clean.angles + fov / 2) / width).astype(np.int64)
-        if fov >= 2 * math.pi - 1e-9:
-            k %= n_sectors
-        inside = (k >= 0) & (k < n_sectors)
-        k, v, rng = k[inside], clean.valid[inside], clean.ranges[inside]
-        counts = np.bincount(k, minlength=n_sectors)
-        bad = np.bincount(k, weights=(~v).astype(float), minlength=n_sectors)
-        with np.errstate(invalid="ignore", divide="ignore"):
-            invalid_fraction = np.where(counts > 0, bad / np.maximum(counts, 1), 1.0)
-        vals = np.where(v, rng, np.inf)
-        mins = np.full(n_sectors, np.inf)
-        np.minimum.at(mins, k, vals)
-        minima = np.where(np.isfinite(mins), np.minimum(mins, clean.range_max), clean.range_max)
+        order, starts, present, counts = _sector_bins(clean.angles, n_sectors, fov)
+        if len(order):
+            v = clean.valid[order]
+            bad = np.zeros(n_sectors)
+            bad[present] = np.add.reduceat((~v).astype(float), starts)
+            with np.errstate(invalid="ignore", divide="ignore"):
+                invalid_fraction = np.where(counts > 0, bad / np.maximum(counts, 1), 1.0)
+            vals = np.where(v, clean.ranges[order], np.inf)
+            mins = np.full(n_sectors, np.inf)
+            mins[present] = np.minimum.reduceat(vals, starts)
+            minima = np.where(np.isfinite(mins), np.minimum(mins, clean.range_max), clean.range_max)
     unknown = invalid_fraction > unknown_fraction
     return Sectors(minima, invalid_fraction, unknown, centers, clean.range_max)
 

@@ -24,6 +24,8 @@ backwards by more than JUMP_S clears the tracks.
 
 from __future__ import annotations
 
+import bisect
+import functools
 import itertools
 import math
 from dataclasses import dataclass
@@ -105,6 +107,14 @@ def _Q(dt: float, accel_std: float) -> np.ndarray:
     return Q
 
 
+@functools.lru_cache(maxsize=64)
+def _FQ(dt: float, accel_std: float) -> tuple[np.ndarray, np.ndarray]:
+    """(F, Q) for a step ``dt`` [s], shared and read-only (filterpy keeps no reference)."""
+    F, Q = _F(dt), _Q(dt, accel_std)
+    F.flags.writeable = Q.flags.writeable = False
+    return F, Q
+
+
 H_POS = np.array([[1.0, 0.0, 0.0, 0.0], [0.0, 1.0, 0.0, 0.0]])  # position measurement
 
 
@@ -125,7 +135,8 @@ class _TrackState:
     def predict(self, stamp: float, accel_std: float) -> None:
         dt = min(stamp - self.t, MAX_DT_S)
         if dt > 0:
-            self.kf.predict(F=_F(dt), Q=_Q(dt, accel_std))
+            F, Q = _FQ(dt, accel_std)
+            self.kf.predict(F=F, Q=Q)
         self.t = stamp
 
 
@@ -141,6 +152,145 @@ def cluster_points(points: np.ndarray, gap: float = CLUSTER_GAP_M, wrap: bool = 
         groups[0] = np.concatenate([groups[-1], groups[0]])
         groups.pop()
     return groups
+
+
+def cluster_stats(
+    points: np.ndarray, gap: float = CLUSTER_GAP_M, wrap: bool = True
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The clusters of :func:`cluster_points`, in the same order, without a Python loop:
+    (point count (m,), centroid (m, 2), bounding-box diagonal (m,)) per cluster."""
+    n = len(points)
+    if n == 0:
+        return np.zeros(0, np.int64), np.zeros((0, 2)), np.zeros(0)
+    dx = points[1:, 0] - points[:-1, 0]
+    dy = points[1:, 1] - points[:-1, 1]
+    cuts = np.flatnonzero(np.hypot(dx, dy) > gap) + 1
+    if wrap and len(cuts) and np.hypot(*(points[0] - points[-1])) <= gap:
+        # The last group continues into the first: rotate it to the front (same order as
+        # cluster_points: last group's points, then the first group's).
+        shift = int(cuts[-1])
+        points = np.concatenate([points[shift:], points[:shift]])
+        cuts = cuts[:-1] + (n - shift)
+    starts = np.concatenate([[0], cuts])
+    counts = np.diff(np.append(starts, n))
+    sums = np.add.reduceat(points, starts, axis=0)
+    ext = np.maximum.reduceat(points, starts, axis=0) - np.minimum.reduceat(points, starts, axis=0)
+    return counts, sums / counts[:, None], np.hypot(ext[:, 0], ext[:, 1])
+
+
+_full_circle_cache: dict[int, tuple[np.ndarray, bool]] = {}
+
+
+def _spans_full_circle(angles: np.ndarray) -> bool:
+    """Whether the beams cover (nearly) 360 deg, so that clusters wrap; remembered for the
+    shared read-only angle tables of :func:`~ugv_stack.perception.scan.beam_angles`."""
+    hit = _full_circle_cache.get(id(angles))
+    if hit is not None and hit[0] is angles:
+        return hit[1]
+    full = bool(len(angles) and (np.ptp(angles) > 2 * math.pi - 0.2))
+    if not angles.flags.writeable:
+        if len(_full_circle_cache) >= 8:
+            _full_circle_cache.clear()
+        _full_circle_cache[id(angles)] = (angles, full)
+    return full
+
+
+class _NearestCentre:
+    """Nearest mapped centre within a bound, as ``cKDTree.query(pts, k=1,
+    distance_upper_bound=bound)`` gives it (``(inf, n)`` where none is within the bound), but
+    vectorised over a bucket grid: each CELL_M cell lists the centres within a bound ``b`` of
+    the cell, so for any query bound <= ``b`` the nearest centre within it is among them.
+
+    Tables for bounds from ``min_bound`` to ``max_bound`` in BOUND_STEP_M steps are built up
+    front (no first-use spike inside the control loop); a query picks the smallest table that
+    covers its bound (None past ``max_bound``: the caller then asks the k-d tree)."""
+
+    CELL_M = 0.25
+    BOUND_STEP_M = 0.1
+
+    def __init__(self, centers: np.ndarray, min_bound: float, max_bound: float) -> None:
+        self.centers = np.asarray(centers, dtype=np.float64)
+        self._n = len(self.centers)
+        # Padding slots point at a sentinel centre at infinity.
+        self._cz = np.append(self.centers[:, 0] + 1j * self.centers[:, 1], complex(np.inf, 0))
+        step = self.BOUND_STEP_M
+        k0 = max(int(math.floor(min_bound / step)), 1)
+        k1 = max(int(math.ceil(max_bound / step)), k0)
+        self._bounds = [k * step for k in range(k0, k1 + 1)]
+        self._tables = [self._build(b) for b in self._bounds]
+
+    def _build(self, b: float) -> tuple:
+        h = self.CELL_M
+        lo = self.centers.min(axis=0) - b
+        hi = self.centers.max(axis=0) + b
+        nx, ny = (np.floor((hi - lo) / h).astype(int) + 1).tolist()
+        x0 = lo[0] + h * np.arange(nx)
+        y0 = lo[1] + h * np.arange(ny)
+        # Distance from each centre to each cell rectangle, per axis.
+        cx, cy = self.centers[:, 0], self.centers[:, 1]
+        ddx = np.maximum(np.maximum(x0[None, :] - cx[:, None], cx[:, None] - (x0 + h)[None, :]), 0)
+        ddy = np.maximum(np.maximum(y0[None, :] - cy[:, None], cy[:, None] - (y0 + h)[None, :]), 0)
+        near = ddx[:, :, None] ** 2 + ddy[:, None, :] ** 2 <= b * b  # (n, nx, ny)
+        ix, iy, c = np.nonzero(near.transpose(1, 2, 0))  # by cell, then by centre index
+        cell = ix * ny + iy
+        cnt = np.bincount(cell, minlength=nx * ny)
+        k = max(int(cnt.max()) if len(cnt) else 1, 1)
+        first = np.concatenate([[0], np.cumsum(cnt)[:-1]])
+        slot = np.arange(len(cell)) - first[cell]
+        table = np.full((nx, ny, k), self._n, dtype=np.intp)
+        table[ix, iy, slot] = c
+        return (lo, nx, ny, table)
+
+    def _table(self, bound: float) -> tuple | None:
+        i = bisect.bisect_left(self._bounds, bound)
+        return self._tables[i] if i < len(self._tables) else None
+
+    def covers(self, bound: float) -> bool:
+        return math.isfinite(bound) and self._table(bound) is not None
+
+    def hits(self, pts: np.ndarray, bound: float, radii: np.ndarray, tol: np.ndarray):
+        """``d <= radii[i] + tol`` for the nearest centre ``i`` within ``bound`` of each point
+        (False where there is none), ``(d, i)`` as :meth:`query` gives them."""
+        lo, nx, ny, table = self._table(bound)
+        out = np.zeros(len(pts), dtype=bool)
+        with np.errstate(invalid="ignore"):
+            f = np.floor((pts - lo) * (1.0 / self.CELL_M))
+            inb = (f[:, 0] >= 0) & (f[:, 0] < nx) & (f[:, 1] >= 0) & (f[:, 1] < ny)
+        sel = np.flatnonzero(inb)
+        if len(sel) == 0:
+            return out
+        fi = f[sel].astype(np.intp)
+        cand = table[fi[:, 0], fi[:, 1]]  # (m, k)
+        p = pts[sel]
+        dist = np.abs(self._cz[cand] - (p[:, 0] + 1j * p[:, 1])[:, None])  # hypot, (m, k)
+        j = np.argmin(dist, axis=1)
+        rows = np.arange(len(sel))
+        dist = dist[rows, j]
+        i = cand[rows, j]
+        out[sel] = (dist <= bound) & (dist <= radii[np.minimum(i, len(radii) - 1)] + tol[sel])
+        return out
+
+    def query(self, pts: np.ndarray, bound: float) -> tuple[np.ndarray, np.ndarray]:
+        lo, nx, ny, table = self._table(bound)
+        d = np.full(len(pts), np.inf)
+        idx = np.full(len(pts), self._n, dtype=np.intp)
+        with np.errstate(invalid="ignore"):
+            f = np.floor((pts - lo) * (1.0 / self.CELL_M))
+            inb = (f[:, 0] >= 0) & (f[:, 0] < nx) & (f[:, 1] >= 0) & (f[:, 1] < ny)
+        sel = np.flatnonzero(inb)
+        if len(sel) == 0:
+            return d, idx
+        fi = f[sel].astype(np.intp)
+        cand = table[fi[:, 0], fi[:, 1]]  # (m, k)
+        p = pts[sel]
+        dist = np.abs(self._cz[cand] - (p[:, 0] + 1j * p[:, 1])[:, None])  # hypot, (m, k)
+        j = np.argmin(dist, axis=1)
+        rows = np.arange(len(sel))
+        dist = dist[rows, j]
+        ok = dist <= bound
+        d[sel[ok]] = dist[ok]
+        idx[sel[ok]] = cand[rows, j][ok]
+        return d, idx
 
 
 class PeopleTracker:
@@ -192,12 +342,18 @@ class PeopleTracker:
         self.ignored_scans = 0
         self.resets = 0
         self._tree = None
+        self._grid: _NearestCentre | None = None
         if field is not None:
             centers, radii = field.static_circles()
             if len(centers):
                 self._tree = cKDTree(centers)
                 self._radii = radii
                 self._rmax = float(radii.max())
+                # Bounds the mask can ask for: radius + tolerance at up to MAX_RANGE_M.
+                base = self._rmax + static_tol
+                self._grid = _NearestCentre(
+                    centers, base, base + STATIC_TOL_PER_M * MAX_RANGE_M + 1e-6
+                )
 
     # -- detection -------------------------------------------------------------------
     def _world_points(self, clean: CleanScan, pose: Pose2D) -> np.ndarray:
@@ -223,25 +379,23 @@ class PeopleTracker:
         x, y = pts[:, 0], pts[:, 1]
         mask |= (x < tol) | (y < tol) | (x > w - tol) | (y > h - tol)
         if self._tree is not None:
-            d, i = self._tree.query(pts, k=1, distance_upper_bound=self._rmax + float(tol.max()))
-            hit = np.isfinite(d)
-            mask[hit] |= d[hit] <= self._radii[i[hit]] + tol[hit]
+            bound = self._rmax + float(tol.max())
+            if self._grid is not None and self._grid.covers(bound):
+                mask |= self._grid.hits(pts, bound, self._radii, tol)
+            else:
+                d, i = self._tree.query(pts, k=1, distance_upper_bound=bound)
+                hit = np.isfinite(d)
+                mask[hit] |= d[hit] <= self._radii[i[hit]] + tol[hit]
         return mask
 
     def detect(self, clean: CleanScan, pose: Pose2D) -> np.ndarray:
         """Cluster centroids (m, 2) [m] in the odom/field frame (mapped obstacles removed)."""
         pts = self._world_points(clean, pose)
         pts = pts[~self._static_mask(pts, (pose.x, pose.y))]
-        out = []
-        full = len(clean.angles) and (np.ptp(clean.angles) > 2 * math.pi - 0.2)
-        for g in cluster_points(pts, self.cluster_gap, wrap=bool(full)):
-            if len(g) < self.min_points:
-                continue
-            c = pts[g]
-            if np.hypot(*(c.max(axis=0) - c.min(axis=0))) > self.max_extent:
-                continue
-            out.append(c.mean(axis=0))
-        return np.array(out).reshape(-1, 2)
+        full = _spans_full_circle(clean.angles)
+        counts, centroids, extent = cluster_stats(pts, self.cluster_gap, wrap=bool(full))
+        keep = (counts >= self.min_points) & ~(extent > self.max_extent)
+        return centroids[keep].reshape(-1, 2)
 
     # -- tracking --------------------------------------------------------------------
     def update(self, clean: CleanScan, pose: Pose2D, stamp: float) -> list[Track]:
@@ -263,7 +417,7 @@ class PeopleTracker:
         used = set()
         for ti, di in assigned:
             tr = self._tracks[ti]
-            tr.kf.update(dets[di].reshape(2, 1))
+            tr.kf.update(dets[di].reshape(2, 1), R=tr.kf.R, H=H_POS)  # no generic reshape
             tr.last_seen = stamp
             tr.hits += 1
             used.add(di)
@@ -278,8 +432,9 @@ class PeopleTracker:
         if not self._tracks or len(dets) == 0:
             return []
         big = 1e6
-        x = np.array([tr.kf.x[:2, 0] for tr in self._tracks])  # (T, 2)
-        S = np.array([tr.kf.P[:2, :2] + tr.kf.R for tr in self._tracks])  # (T, 2, 2)
+        x = np.concatenate([tr.kf.x for tr in self._tracks], axis=1)[:2].T  # (T, 2)
+        P = np.array([tr.kf.P for tr in self._tracks])  # (T, 4, 4)
+        S = P[:, :2, :2] + np.array([tr.kf.R for tr in self._tracks])  # (T, 2, 2)
         a, b, c = S[:, 0, 0], S[:, 0, 1], S[:, 1, 1]
         det = a * c - b * b
         diff = dets[None, :, :] - x[:, None, :]  # (T, D, 2)
@@ -317,30 +472,36 @@ class PeopleTracker:
         ]
         if not live:
             return []
-        x = np.array([tr.kf.x[:, 0] for tr in live])  # (T, 4)
+        x = np.concatenate([tr.kf.x for tr in live], axis=1).T  # (T, 4), a new array
         P = np.array([tr.kf.P for tr in live])  # (T, 4, 4)
-        t = np.array([tr.t for tr in live])
+        t = [tr.t for tr in live]
         if stamp is not None and math.isfinite(stamp):
             # Batched constant-velocity prediction: x' = F x, P' = F P F' + Q per track.
-            dt = np.clip(stamp - t, 0.0, MAX_DT_S)
-            x = x.copy()
-            x[:, :2] += dt[:, None] * x[:, 2:]
-            F = np.broadcast_to(np.eye(4), (len(live), 4, 4)).copy()
-            F[:, 0, 2] = F[:, 1, 3] = dt
-            q = self.accel_std**2
-            Q = np.zeros_like(P)
-            for p, v in ((0, 2), (1, 3)):
-                Q[:, p, p] = dt**4 / 4 * q
-                Q[:, p, v] = Q[:, v, p] = dt**3 / 2 * q
-                Q[:, v, v] = dt**2 * q
-            P = F @ P @ F.transpose(0, 2, 1) + Q
-            t = np.where(stamp > t, stamp, t)
+            dts = [min(max(stamp - ti, 0.0), MAX_DT_S) for ti in t]
+            if all(d == dts[0] for d in dts):  # the usual case: one step for all tracks
+                F, Q = _FQ(dts[0], self.accel_std)
+                x[:, :2] += dts[0] * x[:, 2:]
+                P = F @ P @ F.T + Q
+            else:
+                dt = np.array(dts)
+                x[:, :2] += dt[:, None] * x[:, 2:]
+                F = np.broadcast_to(np.eye(4), (len(live), 4, 4)).copy()
+                F[:, 0, 2] = F[:, 1, 3] = dt
+                q = self.accel_std**2
+                Q = np.zeros_like(P)
+                for p, v in ((0, 2), (1, 3)):
+                    Q[:, p, p] = dt**4 / 4 * q
+                    Q[:, p, v] = Q[:, v, p] = dt**3 / 2 * q
+                    Q[:, v, v] = dt**2 * q
+                P = F @ P @ F.transpose(0, 2, 1) + Q
+            t = [stamp if stamp > ti else ti for ti in t]
+        # x and P are new arrays: the snapshots hold views of them, never of a filter's state.
         return [
             Track(
                 tr.id,
-                x[i, :2].copy(),
-                x[i, 2:].copy(),
-                P[i].copy(),
+                x[i, :2],
+                x[i, 2:],
+                P[i],
                 tr.hits >= self.confirm_hits,
                 float(t[i] - tr.born),
                 tr.last_seen,

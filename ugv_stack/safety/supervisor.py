@@ -219,6 +219,19 @@ class SafetyConfig:
 
 
 @dataclass(frozen=True)
+class PeoplePrediction:
+    """Tracks predicted over ``times`` (K,) [s]: centres ``q`` (T, K, 2) [m] and ``reach``
+    (T, K) [m] = footprint radius + body radius + k sigma; ``malformed``: a track that could
+    not be read (then q and reach are None and every gap is -inf)."""
+
+    tracks: list
+    times: np.ndarray
+    q: np.ndarray | None
+    reach: np.ndarray | None
+    malformed: Any = None
+
+
+@dataclass(frozen=True)
 class SafetyInputs:
     """What the supervisor sees on one tick.
 
@@ -610,17 +623,16 @@ class SafetySupervisor:
             ]
         return [_stop(Rule.CROP, f"{name} within {cfg.plant_clearance} m on the commanded path")]
 
-    def person_gap(
-        self, v: float, w: float, pose: Pose2D, people, now: float, horizon: float | None = None
-    ) -> tuple[float, Any]:
-        """Smallest predicted footprint-to-person gap [m] over ``horizon`` [s] (default: the
-        configured one) for the command (v [m/s], w [rad/s]) from ``pose``, and the track it
-        belongs to; (inf, None) with no confirmed track, (-inf, track) for a malformed track
-        (assume the worst)."""
+    def predict_people(self, people, now: float, horizon: float | None = None):
+        """Confirmed tracks' predicted positions and uncertainty radii over ``horizon`` [s]
+        (default: the configured one) in ``step``: a :class:`PeoplePrediction`, or None when
+        there is no confirmed track. Computed once, scored against many commands."""
         cfg = self.config
         tracks = [t for t in (people or ()) if getattr(t, "confirmed", False)]
         if not tracks:
-            return math.inf, None
+            return None
+        h = cfg.horizon if horizon is None else max(float(horizon), cfg.horizon)
+        t = cfg.step * np.arange(0, int(round(h / cfg.step)) + 1)
         p, vel, P, lag = [], [], [], []
         for tr in tracks:
             try:
@@ -628,16 +640,12 @@ class SafetySupervisor:
                 vi = np.asarray(tr.velocity, dtype=np.float64).reshape(2)
                 Pi = np.asarray(tr.cov, dtype=np.float64).reshape(4, 4)
             except (TypeError, ValueError):
-                return -math.inf, tr
+                return PeoplePrediction(tracks, t, None, None, tr)  # assume the worst
             stamp = getattr(tr, "stamp", math.nan)
             p.append(pi)
             vel.append(vi)
             P.append(Pi)
             lag.append(max(now - stamp, 0.0) if _finite(stamp) else 0.0)
-        t = self._people_times
-        if horizon is not None:
-            t = cfg.step * np.arange(0, int(round(horizon / cfg.step)) + 1)
-        robot = arc_poses((pose.x, pose.y, pose.yaw), v, w, t)[:, :2]  # (K, 2)
         p, vel, P = np.array(p), np.array(vel), np.array(P)  # (T,2) (T,2) (T,4,4)
         dt = t[None, :] + np.array(lag)[:, None]  # (T, K)
         q = p[:, None, :] + dt[..., None] * vel[:, None, :]  # (T, K, 2)
@@ -648,28 +656,52 @@ class SafetySupervisor:
         var = pp[:, None] + 2 * dt * pv[:, None] + dt**2 * vv[:, None]
         var = var + cfg.person_accel_std**2 * dt**4 / 2
         var = np.where(np.isfinite(var), np.maximum(var, 0.0), np.inf)
-        sigma = np.minimum(np.sqrt(var), cfg.max_person_sigma)
+        reach = cfg.person_radius + cfg.person_sigma_k * np.minimum(
+            np.sqrt(var), cfg.max_person_sigma
+        )
+        return PeoplePrediction(tracks, t, q, reach + self._rfp, None)
+
+    def gap_from(
+        self, pred, v: float, w: float, pose: Pose2D, horizon: float | None = None
+    ) -> tuple[float, Any]:
+        """Smallest predicted footprint-to-person gap [m] over ``horizon`` [s] (default: the
+        configured one) for the command (v [m/s], w [rad/s]) from ``pose``, and its track;
+        (inf, None) without a prediction, (-inf, track) for a malformed track."""
+        if pred is None:
+            return math.inf, None
+        if pred.malformed is not None:
+            return -math.inf, pred.malformed
+        h = self.config.horizon if horizon is None else float(horizon)
+        k = min(int(round(h / self.config.step)) + 1, len(pred.times))
+        robot = arc_poses((pose.x, pose.y, pose.yaw), v, w, pred.times[:k])[:, :2]  # (K, 2)
+        q = pred.q[:, :k]
         dist = np.hypot(robot[None, :, 0] - q[..., 0], robot[None, :, 1] - q[..., 1])
-        gap = dist - self._rfp - cfg.person_radius - cfg.person_sigma_k * sigma
+        gap = dist - pred.reach[:, :k]
         gap = np.where(np.isnan(gap), -np.inf, gap).min(axis=1)  # (T,)
         j = int(np.argmin(gap))
-        return float(gap[j]), tracks[j]
+        return float(gap[j]), pred.tracks[j]
 
-    def evades(self, v: float, w: float, pose: Pose2D, people, now: float) -> bool:
-        """Whether (v [m/s], w [rad/s]) is an evasion (see the module docstring): standing
-        still is predicted, over ``evade_horizon``, to bring a person within ``evade_below``;
-        the command keeps ``evade_gain`` more than that over the same horizon and at least
-        ``evade_min_gap`` over the normal horizon."""
+    def person_gap(
+        self, v: float, w: float, pose: Pose2D, people, now: float, horizon: float | None = None
+    ) -> tuple[float, Any]:
+        """:meth:`gap_from` for ``people`` at ``now`` [s] (predicts them first)."""
+        return self.gap_from(self.predict_people(people, now, horizon), v, w, pose, horizon)
+
+    def evades(self, v: float, w: float, pose: Pose2D, pred) -> bool:
+        """Whether (v [m/s], w [rad/s]) is an evasion (see the module docstring), given a
+        prediction over at least ``evade_horizon``: standing still is predicted, over that
+        horizon, to bring a person within ``evade_below``; the command keeps ``evade_gain`` more
+        than that over the same horizon and at least ``evade_min_gap`` over the normal one."""
         cfg = self.config
-        if not cfg.evade:
+        if not cfg.evade or pred is None:
             return False
-        near, _ = self.person_gap(v, w, pose, people, now)
+        near, _ = self.gap_from(pred, v, w, pose)
         if not near >= cfg.evade_min_gap:
             return False
-        stand, _ = self.person_gap(0.0, 0.0, pose, people, now, cfg.evade_horizon)
+        stand, _ = self.gap_from(pred, 0.0, 0.0, pose, cfg.evade_horizon)
         if not stand < cfg.evade_below:
             return False
-        gap, _ = self.person_gap(v, w, pose, people, now, cfg.evade_horizon)
+        gap, _ = self.gap_from(pred, v, w, pose, cfg.evade_horizon)
         return gap >= stand + cfg.evade_gain
 
     def _people_rule(self, v: float, w: float, pose: Pose2D, people, now: float) -> list[Action]:
@@ -679,13 +711,14 @@ class SafetySupervisor:
         moving = abs(v) > MOVE_EPS or abs(w) > MOVE_EPS
         if not moving:
             return self._hold(Rule.PERSON, now)
-        worst, who = self.person_gap(v, w, pose, people, now)
+        pred = self.predict_people(people, now, cfg.evade_horizon if cfg.evade else None)
+        worst, who = self.gap_from(pred, v, w, pose)
         if who is None:
             return self._hold(Rule.PERSON, now)
         held = [] if worst < cfg.person_clearance else self._hold(Rule.PERSON, now)
         if worst >= cfg.person_clearance and not held:
             return []
-        if self.evades(v, w, pose, people, now):
+        if self.evades(v, w, pose, pred):
             self._violation[Rule.PERSON] = now
             return [
                 Action(
@@ -735,7 +768,11 @@ class SafetySupervisor:
             scale = 0.0
         else:
             scale = float(best.scale)
-            twist = Twist(float(cmd.v) * scale, float(cmd.w) * scale, stamp)
+            # Below MOVE_EPS the rules treat an axis as standing still: so does the output.
+            v, w = float(cmd.v) * scale, float(cmd.w) * scale
+            v = 0.0 if abs(v) <= MOVE_EPS else v
+            w = 0.0 if abs(w) <= MOVE_EPS else w
+            twist = Twist(v, w, stamp)
             if not twist.is_finite():
                 twist, scale = Twist(0.0, 0.0, stamp), 0.0
         pose = None
