@@ -149,3 +149,16 @@ def test_episodes_do_not_start_with_a_person_about_to_walk_into_the_robot():
             assert clear >= START_CLEAR_M
     finally:
         w.close()
+
+
+def test_gaps_from_matches_gap_from_for_every_command():
+    sup = SafetySupervisor()
+    pose = Pose2D(0.3, -0.2, 0.7)
+    people = [_walker((2.0, 0.5), (-0.8, 0.1), NOW), _walker((-1.0, 1.0), (0.3, -0.6), NOW)]
+    pred = sup.predict_people(people, NOW, 3.0)
+    cmds = [(v, w) for v in (0.22, 0.0, -0.15) for w in (0.0, 1e-8, 0.5, -2.0)]
+    for h in (None, 3.0):
+        got = sup.gaps_from(pred, cmds, pose, h)
+        want = [sup.gap_from(pred, v, w, pose, h)[0] for v, w in cmds]
+        np.testing.assert_allclose(got, want, rtol=0, atol=1e-12)
+    assert np.all(np.isinf(sup.gaps_from(None, cmds, pose)))

@@ -50,16 +50,18 @@ from ugv_stack.policy.observation import (
     people_slots,
     twist_to_action,
 )
-from ugv_stack.safety.supervisor import SafetyInputs, SafetySupervisor
+from ugv_stack.safety.supervisor import SafetyConfig, SafetyInputs, SafetySupervisor
 from ugv_stack.safety.types import ActionType, Decision, Event
 
 BLOCKING_RULES = frozenset({"protective_field", "crop", "unknown_sector", "approach", "hold"})
 # (v [m/s], w [rad/s]) tried when a person is predicted to walk into the standing robot.
-EVADE_CANDIDATES = tuple(
-    (v, w)
-    for v in (0.22, 0.11, 0.0, -0.15)
-    for w in (0.0, 0.5, -0.5, 1.0, -1.0, 2.0, -2.0)
-    if v or w
+EVADE_CANDIDATES = np.array(
+    [
+        (v, w)
+        for v in (0.22, 0.11, 0.0, -0.15)
+        for w in (0.0, 0.5, -0.5, 1.0, -1.0, 2.0, -2.0)
+        if v or w
+    ]
 )
 
 
@@ -98,6 +100,7 @@ class RuntimeConfig:
     max_recoveries: int = 6  # per goal; then the goal fails "blocked"
     v_deadband_mps: float = 0.0  # policy speeds below this are a pure rotation [m/s]
     evade: bool = True  # step out of the way of a person predicted to walk into the robot
+    # (also the default supervisor's ``evade`` rule; False = a plain protective stop)
     evade_tries: int = 3  # best-ranked evasion candidates offered to the supervisor per tick
     evade_approach_m: float = 0.3  # evade only people predicted to come this much closer [m]
 
@@ -165,7 +168,9 @@ class Runtime:
         self.layout: ObservationLayout = getattr(policy, "layout", DEFAULT_LAYOUT)
         self.field = field_map
         self.cfg = config
-        self.supervisor = supervisor or SafetySupervisor(field=field_map)
+        self.supervisor = supervisor or SafetySupervisor(
+            SafetyConfig(evade=config.evade), field=field_map
+        )
         self.map_from_odom = map_from_odom
         self.clock = clock  # only for measuring the loop's own duration
         self.grid: Grid = build_grid(field_map, inflation=config.plan_inflation_m)
@@ -364,12 +369,13 @@ class Runtime:
             keep, _ = sup.gap_from(pred, current.twist.v, current.twist.w, pose, h)
             if keep >= below:
                 return None
-        scored = []
-        for v, w in EVADE_CANDIDATES:
-            gap, _ = sup.gap_from(pred, v, w, pose, h)
-            if gap > keep:
-                scored.append((-gap, v, w))
-        for _, v, w in sorted(scored)[: self.cfg.evade_tries]:
+        gaps = sup.gaps_from(pred, EVADE_CANDIDATES, pose, h)
+        order = [int(i) for i in np.argsort(-gaps, kind="stable") if gaps[i] > keep]
+        for i in order[: self.cfg.evade_tries]:
+            v, w = (float(x) for x in EVADE_CANDIDATES[i])
+            near, _ = sup.gap_from(pred, v, w, pose)
+            if near < sup.config.person_clearance and not sup.evades(v, w, pose, pred):
+                continue  # the person rule would refuse it: do not ask
             d = sup.decide(Twist(v, w, now), inputs, now)
             if d.scale > 0.0:
                 return d

@@ -42,6 +42,11 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--workers", type=int, default=2)
     p.add_argument("--supervisor", choices=sorted(CONDITIONS), default="both")
+    p.add_argument(
+        "--no-evade",
+        action="store_true",
+        help="no evasion: the supervisor's person rule only stops (runtime and supervisor)",
+    )
     p.add_argument("--json", action="store_true", help="print the summary as one JSON object")
     p.add_argument("--out", default=None, help="write OUT/sil.json and OUT/sil.png")
     p.set_defaults(func=_run)
@@ -96,10 +101,13 @@ def _finite(x: float) -> float | None:
     return float(x) if math.isfinite(x) else None
 
 
-def run_episode(index: int, seed: int, mode: str, policy, conditions: tuple[str, ...]) -> list:
+def run_episode(
+    index: int, seed: int, mode: str, policy, conditions: tuple[str, ...], evade: bool = True
+) -> list:
     """One episode per condition, on the same field, task and world seed; one record each."""
     from sim.sil import run_mission
     from ugv_stack.messages import Goal
+    from ugv_stack.runtime import RuntimeConfig
 
     fm, task, field_seed, world_seed = episode_setup(seed, index)
     goal = Goal(f"ep{index}", task.goal[0], task.goal[1], crop_id=task.crop_id)
@@ -113,6 +121,7 @@ def run_episode(index: int, seed: int, mode: str, policy, conditions: tuple[str,
             seed=world_seed,
             mode=mode,
             supervisor=cond == "on",
+            config=RuntimeConfig(evade=evade),
             stop_on_contact=True,
         )
         g = res.goals[0]
@@ -157,8 +166,8 @@ def _init_worker(kind: str, model: str | None) -> None:
 
 
 def _worker(job: tuple) -> list:
-    index, seed, mode, conditions = job
-    return run_episode(index, seed, mode, _POLICY, conditions)
+    index, seed, mode, conditions, evade = job
+    return run_episode(index, seed, mode, _POLICY, conditions, evade)
 
 
 # -- summaries ---------------------------------------------------------------------------------
@@ -322,6 +331,7 @@ def run_bench(
     workers: int = 2,
     supervisor: str = "both",
     progress: bool = True,
+    evade: bool = True,
 ) -> tuple[dict, list[dict]]:
     """Run the benchmark; returns (summary, per-episode records)."""
     if episodes <= 0:
@@ -332,7 +342,7 @@ def run_bench(
         raise UserError("--model: not used with --policy heuristic; give one or the other")
     pol = make_policy(policy, model)  # fail fast on a bad model, before starting workers
     conditions = CONDITIONS[supervisor]
-    jobs = [(i, seed, mode, conditions) for i in range(episodes)]
+    jobs = [(i, seed, mode, conditions, evade) for i in range(episodes)]
     records: list[dict] = []
     bar = None
     if progress:
@@ -352,8 +362,8 @@ def run_bench(
 
     try:
         if workers == 1 or episodes == 1:
-            for i, s, m, c in jobs:
-                done(run_episode(i, s, m, pol, c))
+            for i, s, m, c, e in jobs:
+                done(run_episode(i, s, m, pol, c, e))
         else:
             import multiprocessing as mp
 
@@ -374,6 +384,7 @@ def run_bench(
         "episodes": episodes,
         "workers": workers,
         "success_radius_m": SUCCESS_RADIUS_M,
+        "evade": evade,
         "conditions": {c: summarise(rs) for c, rs in by_cond.items()},
     }
     if len(conditions) == 2:
@@ -391,6 +402,7 @@ def _run(a: argparse.Namespace) -> int:
         workers=a.workers,
         supervisor=a.supervisor,
         progress=not a.json,
+        evade=not a.no_evade,
     )
     if a.out:
         out = Path(a.out)

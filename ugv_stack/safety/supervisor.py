@@ -68,6 +68,7 @@ from ugv_stack.field import FieldMap
 from ugv_stack.messages import Pose2D, Twist
 from ugv_stack.perception.scan import CleanScan, Sectors, scan_sectors
 from ugv_stack.safety.geometry import (
+    W_EPS,
     Footprint,
     arc_poses,
     sample_times,
@@ -681,6 +682,35 @@ class SafetySupervisor:
         j = int(np.argmin(gap))
         return float(gap[j]), pred.tracks[j]
 
+    def gaps_from(
+        self, pred, cmds: np.ndarray, pose: Pose2D, horizon: float | None = None
+    ) -> np.ndarray:
+        """:meth:`gap_from` for many commands at once: ``cmds`` (M, 2) of (v [m/s],
+        w [rad/s]) -> (M,) smallest predicted gaps [m]."""
+        cmds = np.asarray(cmds, dtype=np.float64).reshape(-1, 2)
+        if pred is None:
+            return np.full(len(cmds), math.inf)
+        if pred.malformed is not None:
+            return np.full(len(cmds), -math.inf)
+        h = self.config.horizon if horizon is None else float(horizon)
+        k = min(int(round(h / self.config.step)) + 1, len(pred.times))
+        t = pred.times[None, :k]
+        v, w = cmds[:, :1], cmds[:, 1:]
+        th0 = pose.yaw
+        th = th0 + w * t  # (M, K)
+        straight = np.abs(w) < W_EPS
+        r = v / np.where(straight, 1.0, w)
+        x = np.where(
+            straight, pose.x + v * math.cos(th0) * t, pose.x + r * (np.sin(th) - math.sin(th0))
+        )
+        y = np.where(
+            straight, pose.y + v * math.sin(th0) * t, pose.y - r * (np.cos(th) - math.cos(th0))
+        )
+        q = pred.q[:, :k]  # (T, K, 2)
+        dist = np.hypot(x[:, None, :] - q[None, :, :, 0], y[:, None, :] - q[None, :, :, 1])
+        gap = dist - pred.reach[None, :, :k]  # (M, T, K)
+        return np.where(np.isnan(gap), -np.inf, gap).min(axis=(1, 2))
+
     def person_gap(
         self, v: float, w: float, pose: Pose2D, people, now: float, horizon: float | None = None
     ) -> tuple[float, Any]:
@@ -711,14 +741,16 @@ class SafetySupervisor:
         moving = abs(v) > MOVE_EPS or abs(w) > MOVE_EPS
         if not moving:
             return self._hold(Rule.PERSON, now)
-        pred = self.predict_people(people, now, cfg.evade_horizon if cfg.evade else None)
+        pred = self.predict_people(people, now)
         worst, who = self.gap_from(pred, v, w, pose)
         if who is None:
             return self._hold(Rule.PERSON, now)
         held = [] if worst < cfg.person_clearance else self._hold(Rule.PERSON, now)
         if worst >= cfg.person_clearance and not held:
             return []
-        if self.evades(v, w, pose, pred):
+        if cfg.evade and self.evades(
+            v, w, pose, self.predict_people(people, now, cfg.evade_horizon)
+        ):
             self._violation[Rule.PERSON] = now
             return [
                 Action(
