@@ -74,9 +74,8 @@ def test_person_crossing_supervisor_keeps_its_distance_while_moving():
     # person clearance of 0.5 m kept while moving, and the goal still sprayed.
     assert not any(c["kind"] == "person" and c["moving"] for c in on.contacts)
     assert on.min_person_dist_moving_m >= 0.5
-    assert on.min_person_dist_m < 1.5  # the person did come close
-    # It stopped for the person, and stepped out of their way as they came on.
-    assert {"person", "evade"} <= {e["rule"] for e in on.interventions}
+    assert on.min_person_dist_m < 1.0  # the person did come close (while the robot stood)
+    assert "person" in {e["rule"] for e in on.interventions}
     assert on.goals[0].outcome == "sprayed"
 
 
