@@ -251,24 +251,8 @@ class _NearestCentre:
     def hits(self, pts: np.ndarray, bound: float, radii: np.ndarray, tol: np.ndarray):
         """``d <= radii[i] + tol`` for the nearest centre ``i`` within ``bound`` of each point
         (False where there is none), ``(d, i)`` as :meth:`query` gives them."""
-        lo, nx, ny, table = self._table(bound)
-        out = np.zeros(len(pts), dtype=bool)
-        with np.errstate(invalid="ignore"):
-            f = np.floor((pts - lo) * (1.0 / self.CELL_M))
-            inb = (f[:, 0] >= 0) & (f[:, 0] < nx) & (f[:, 1] >= 0) & (f[:, 1] < ny)
-        sel = np.flatnonzero(inb)
-        if len(sel) == 0:
-            return out
-        fi = f[sel].astype(np.intp)
-        cand = table[fi[:, 0], fi[:, 1]]  # (m, k)
-        p = pts[sel]
-        dist = np.abs(self._cz[cand] - (p[:, 0] + 1j * p[:, 1])[:, None])  # hypot, (m, k)
-        j = np.argmin(dist, axis=1)
-        rows = np.arange(len(sel))
-        dist = dist[rows, j]
-        i = cand[rows, j]
-        out[sel] = (dist <= bound) & (dist <= radii[np.minimum(i, len(radii) - 1)] + tol[sel])
-        return out
+        d, i = self.query(pts, bound)
+        return (d <= bound) & (d <= radii[np.minimum(i, len(radii) - 1)] + tol)
 
     def query(self, pts: np.ndarray, bound: float) -> tuple[np.ndarray, np.ndarray]:
         lo, nx, ny, table = self._table(bound)
