@@ -114,3 +114,45 @@ def test_stop_on_contact_ends_the_mission():
     c = res.contacts[0]
     assert math.hypot(c["x"] - 3.0, c["y"] - 2.0) < 0.4
     assert res.goals[0].time_s < 15.0  # stopped at the contact, not at the time limit
+
+
+class _StandStill:
+    """A policy that never moves (the worst case for a person walking at the robot)."""
+
+    from ugv_stack.policy.observation import DEFAULT_LAYOUT as layout
+
+    def __call__(self, obs):
+        return 0.0, 0.0
+
+
+# 10 m x 3 m lane; a person walks its centre line y = 1.5 m back and forth at 1 m/s.
+LANE = field_from_dict(
+    {
+        "name": "lane",
+        "size": [10.0, 3.0],
+        "people": [{"waypoints": [[0.5, 1.5], [9.5, 1.5]], "speed": 1.0, "loop": False}],
+    }
+)
+
+
+def _lane(evade: bool):
+    return run_mission(
+        LANE,
+        [Goal("g", 5.0, 2.7, "P")],
+        _StandStill(),
+        start=Pose2D(5.0, 1.5, math.pi / 2),  # on the person's line, facing across it
+        seed=1,
+        mode="dynamic",
+        config=RuntimeConfig(evade=evade),
+        stop_on_contact=True,
+    )
+
+
+def test_runtime_steps_out_of_the_way_of_a_person_walking_at_it():
+    """Standing on a walking line, a robot whose policy never moves is walked into; with
+    evasion the runtime steps it aside, and the supervisor reports each evasion."""
+    off, on = _lane(False), _lane(True)
+    assert any(c["kind"] == "person" for c in off.contacts)
+    assert not any(c["kind"] == "person" for c in on.contacts)
+    assert "evade" in {e["rule"] for e in on.interventions}
+    assert abs(on.trajectory[-1][1] - 1.5) > 0.3  # it left the person's line

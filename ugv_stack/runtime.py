@@ -55,6 +55,7 @@ from ugv_stack.safety.types import ActionType, Decision, Event
 
 BLOCKING_RULES = frozenset({"protective_field", "crop", "unknown_sector", "approach", "hold"})
 # (v [m/s], w [rad/s]) tried when a person is predicted to walk into the standing robot.
+EVADE_KEEP_M = 0.05  # keep last tick's evasive command while within this of the best [m]
 EVADE_CANDIDATES = np.array(
     [
         (v, w)
@@ -179,6 +180,7 @@ class Runtime:
         self.yields = 0  # ticks spent yielding at a walkway
         self.recoveries = 0  # recovery manoeuvres (back up, turn) started
         self.evasions = 0  # ticks spent evading a person (supervisor ``evade`` rule)
+        self._evading: int | None = None  # index of last tick's evasive command
         self.ekf = OdomEKF()
         self.tracker = PeopleTracker(field_map)
         self.clean: CleanScan | None = None
@@ -371,6 +373,10 @@ class Runtime:
                 return None
         gaps = sup.gaps_from(pred, EVADE_CANDIDATES, pose, h)
         order = [int(i) for i in np.argsort(-gaps, kind="stable") if gaps[i] > keep]
+        last = self._evading
+        if last is not None and last in order and gaps[last] >= gaps[order[0]] - EVADE_KEEP_M:
+            order.remove(last)  # keep going the way it started (no dithering between ties)
+            order.insert(0, last)
         for i in order[: self.cfg.evade_tries]:
             v, w = (float(x) for x in EVADE_CANDIDATES[i])
             near, _ = sup.gap_from(pred, v, w, pose)
@@ -378,6 +384,7 @@ class Runtime:
                 continue  # the person rule would refuse it: do not ask
             d = sup.decide(Twist(v, w, now), inputs, now)
             if d.scale > 0.0:
+                self._evading = i
                 return d
         return None
 
@@ -481,7 +488,9 @@ class Runtime:
             )
             if self.cfg.evade and tracks and pose is not None and self.goal is not None:
                 evasion = self._evade(pose, tracks, inputs, now, decision)
-                if evasion is not None:
+                if evasion is None:
+                    self._evading = None
+                else:
                     decision = evasion
                     idle = False
                     self.evasions += 1

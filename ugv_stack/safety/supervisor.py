@@ -149,7 +149,7 @@ class SafetyConfig:
     evade: bool = True  # allow evading a person predicted to walk into the standing robot
     evade_horizon: float = 3.0  # look-ahead for "a person walks into the standing robot" [s]
     evade_below: float = 0.0  # standing-still gap [m] below which evasion is considered
-    evade_min_gap: float = -0.2  # predicted gap [m] an evading command must keep (>= -sigma cap:
+    evade_min_gap: float = -0.3  # predicted gap [m] an evading command must keep (>= -sigma cap:
     # the mean prediction stays contact-free)
     evade_gain: float = 0.1  # how much more gap [m] than standing still it must keep
     hold_time: float = 1.0  # clear time before resuming after a stop [s]
