@@ -7,7 +7,13 @@ import math
 import numpy as np
 import pytest
 
-from ugv_stack.safety.geometry import Footprint, arc_poses, sample_times, stopping_distance
+from ugv_stack.safety.geometry import (
+    Footprint,
+    arc_points,
+    arc_poses,
+    sample_times,
+    stopping_distance,
+)
 
 
 @pytest.mark.parametrize("v,w", [(0.22, 0.0), (0.2, 1.3), (-0.1, -2.8), (0.0, 2.0)])
@@ -53,3 +59,14 @@ def test_sample_times_bound_the_step():
     assert t[0] == 0.0 and t[-1] == pytest.approx(1.5)
     step = np.diff(t).max()
     assert 0.22 * step <= 0.02 + 1e-12 and 2.84 * step <= 0.15 + 1e-12
+
+
+def test_arc_points_are_arc_poses_for_many_commands():
+    """The vectorised arcs give the very same numbers as arc_poses, straight lines included."""
+    pose = (0.4, -1.2, 2.5)
+    times = np.arange(0, 31) * 0.1
+    cmds = [(v, w) for v in (0.22, 0.0, -0.15, 0.07) for w in (0.0, 5e-7, -1.0, 2.84, 0.3)]
+    pts = arc_points(pose, cmds, times)
+    assert pts.shape == (len(cmds), len(times), 2)
+    for (v, w), got in zip(cmds, pts, strict=True):
+        np.testing.assert_array_equal(got, arc_poses(pose, v, w, times)[:, :2])

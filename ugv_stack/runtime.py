@@ -54,8 +54,8 @@ from ugv_stack.safety.supervisor import SafetyConfig, SafetyInputs, SafetySuperv
 from ugv_stack.safety.types import ActionType, Decision, Event
 
 BLOCKING_RULES = frozenset({"protective_field", "crop", "unknown_sector", "approach", "hold"})
-# (v [m/s], w [rad/s]) tried when a person is predicted to walk into the standing robot.
 EVADE_KEEP_M = 0.05  # keep last tick's evasive command while within this of the best [m]
+# (v [m/s], w [rad/s]) tried when a person is predicted to walk into the standing robot.
 EVADE_CANDIDATES = np.array(
     [
         (v, w)
@@ -379,8 +379,7 @@ class Runtime:
             order.insert(0, last)
         for i in order[: self.cfg.evade_tries]:
             v, w = (float(x) for x in EVADE_CANDIDATES[i])
-            near, _ = sup.gap_from(pred, v, w, pose)
-            if near < sup.config.person_clearance and not sup.evades(v, w, pose, pred):
+            if not sup.person_allows(v, w, pose, pred):
                 continue  # the person rule would refuse it: do not ask
             d = sup.decide(Twist(v, w, now), inputs, now)
             if d.scale > 0.0:

@@ -33,7 +33,7 @@ from ugv_stack.policy.buffer import ReplayBuffer
 from ugv_stack.policy.ddpg import DDPG, DDPGConfig
 from ugv_stack.policy.nets import widen_observation
 from ugv_stack.policy.noise import GaussianNoise, OrnsteinUhlenbeckNoise
-from ugv_stack.policy.observation import DEFAULT_LAYOUT
+from ugv_stack.policy.observation import DEFAULT_LAYOUT, ObservationLayout
 from ugv_stack.policy.splits import TRAIN_FIELD_SEEDS
 from ugv_stack.policy.td3 import TD3, TD3Config
 from ugv_stack.policy.vecenv import VecEnv
@@ -78,6 +78,11 @@ def make_farm_env(**kwargs: Any):
 PRESET_REWARD = {"fast": "progress", "paper": "paper"}
 
 
+def spec_layout(spec: TrainSpec) -> ObservationLayout:
+    """The observation layout a run trains on: the default, with ``spec.people`` slots."""
+    return DEFAULT_LAYOUT.with_people(spec.people) if spec.people else DEFAULT_LAYOUT
+
+
 def farm_env_kwargs(spec: TrainSpec) -> dict:
     reward = spec.reward or PRESET_REWARD.get(spec.preset, "paper")
     kw: dict[str, Any] = {"mode": spec.mode, "reward": reward}
@@ -88,7 +93,7 @@ def farm_env_kwargs(spec: TrainSpec) -> dict:
     if spec.max_path_m:
         kw["max_path_m"] = spec.max_path_m
     if spec.people:
-        kw["layout"] = DEFAULT_LAYOUT.with_people(spec.people)
+        kw["layout"] = spec_layout(spec)
     kw.update(spec.env_kwargs)
     return kw
 
@@ -157,7 +162,7 @@ class Trainer:
             spec.overrides = old.overrides or spec.overrides
             spec.people = old.people
         self.cfg = _make_config(spec)
-        self.layout = DEFAULT_LAYOUT.with_people(spec.people) if spec.people else DEFAULT_LAYOUT
+        self.layout = spec_layout(spec)
         if resume is not None:
             for k, v in resume["config"].items():
                 if hasattr(self.cfg, k):

@@ -102,6 +102,27 @@ def arc_poses(
     return out
 
 
+def arc_points(pose: tuple[float, float, float], cmds: np.ndarray, times: np.ndarray) -> np.ndarray:
+    """Positions (M, K, 2) [m] reached at ``times`` (K,) [s] under each constant twist of
+    ``cmds`` (M, 2) = (v [m/s], w [rad/s]): :func:`arc_poses` for many commands at once, the
+    same arithmetic (so the same numbers), without the headings."""
+    x0, y0, th0 = (float(p) for p in pose)
+    c = np.asarray(cmds, dtype=np.float64).reshape(-1, 2)
+    t = np.asarray(times, dtype=np.float64)[None, :]
+    v, w = c[:, :1], c[:, 1:]
+    th = t * w + th0  # (M, K)
+    straight = np.abs(w) < W_EPS
+    r = v / np.where(straight, 1.0, w)
+    out = np.empty((len(c), t.shape[1], 2))
+    out[..., 0] = np.where(
+        straight, x0 + v * math.cos(th0) * t, x0 + r * (np.sin(th) - math.sin(th0))
+    )
+    out[..., 1] = np.where(
+        straight, y0 + v * math.sin(th0) * t, y0 - r * (np.cos(th) - math.cos(th0))
+    )
+    return out
+
+
 def stopping_distance(v: float, t_response: float, a_brake: float, margin: float) -> float:
     """Protective-field length S [m] = |v| t_response + v^2 / (2 a_brake) + margin.
 

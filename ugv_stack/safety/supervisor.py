@@ -68,8 +68,8 @@ from ugv_stack.field import FieldMap
 from ugv_stack.messages import Pose2D, Twist
 from ugv_stack.perception.scan import CleanScan, Sectors, scan_sectors
 from ugv_stack.safety.geometry import (
-    W_EPS,
     Footprint,
+    arc_points,
     arc_poses,
     sample_times,
     stopping_distance,
@@ -662,6 +662,17 @@ class SafetySupervisor:
         )
         return PeoplePrediction(tracks, t, q, reach + self._rfp, None)
 
+    def _track_gaps(self, pred, cmds, pose: Pose2D, horizon: float | None) -> np.ndarray:
+        """(M, T) smallest predicted gap [m] to each track over ``horizon`` [s] (default: the
+        configured one) for each command of ``cmds`` (M, 2); NaN counts as -inf."""
+        h = self.config.horizon if horizon is None else float(horizon)
+        k = min(int(round(h / self.config.step)) + 1, len(pred.times))
+        xy = arc_points((pose.x, pose.y, pose.yaw), cmds, pred.times[:k])  # (M, K, 2)
+        q = pred.q[:, :k]  # (T, K, 2)
+        dist = np.hypot(xy[:, None, :, 0] - q[None, ..., 0], xy[:, None, :, 1] - q[None, ..., 1])
+        gap = dist - pred.reach[None, :, :k]  # (M, T, K)
+        return np.where(np.isnan(gap), -np.inf, gap).min(axis=2)
+
     def gap_from(
         self, pred, v: float, w: float, pose: Pose2D, horizon: float | None = None
     ) -> tuple[float, Any]:
@@ -672,13 +683,7 @@ class SafetySupervisor:
             return math.inf, None
         if pred.malformed is not None:
             return -math.inf, pred.malformed
-        h = self.config.horizon if horizon is None else float(horizon)
-        k = min(int(round(h / self.config.step)) + 1, len(pred.times))
-        robot = arc_poses((pose.x, pose.y, pose.yaw), v, w, pred.times[:k])[:, :2]  # (K, 2)
-        q = pred.q[:, :k]
-        dist = np.hypot(robot[None, :, 0] - q[..., 0], robot[None, :, 1] - q[..., 1])
-        gap = dist - pred.reach[:, :k]
-        gap = np.where(np.isnan(gap), -np.inf, gap).min(axis=1)  # (T,)
+        gap = self._track_gaps(pred, ((v, w),), pose, horizon)[0]  # (T,)
         j = int(np.argmin(gap))
         return float(gap[j]), pred.tracks[j]
 
@@ -692,24 +697,7 @@ class SafetySupervisor:
             return np.full(len(cmds), math.inf)
         if pred.malformed is not None:
             return np.full(len(cmds), -math.inf)
-        h = self.config.horizon if horizon is None else float(horizon)
-        k = min(int(round(h / self.config.step)) + 1, len(pred.times))
-        t = pred.times[None, :k]
-        v, w = cmds[:, :1], cmds[:, 1:]
-        th0 = pose.yaw
-        th = th0 + w * t  # (M, K)
-        straight = np.abs(w) < W_EPS
-        r = v / np.where(straight, 1.0, w)
-        x = np.where(
-            straight, pose.x + v * math.cos(th0) * t, pose.x + r * (np.sin(th) - math.sin(th0))
-        )
-        y = np.where(
-            straight, pose.y + v * math.sin(th0) * t, pose.y - r * (np.cos(th) - math.cos(th0))
-        )
-        q = pred.q[:, :k]  # (T, K, 2)
-        dist = np.hypot(x[:, None, :] - q[None, :, :, 0], y[:, None, :] - q[None, :, :, 1])
-        gap = dist - pred.reach[None, :, :k]  # (M, T, K)
-        return np.where(np.isnan(gap), -np.inf, gap).min(axis=(1, 2))
+        return self._track_gaps(pred, cmds, pose, horizon).min(axis=1)
 
     def person_gap(
         self, v: float, w: float, pose: Pose2D, people, now: float, horizon: float | None = None
@@ -734,6 +722,12 @@ class SafetySupervisor:
         gap, _ = self.gap_from(pred, v, w, pose, cfg.evade_horizon)
         return gap >= stand + cfg.evade_gain
 
+    def person_allows(self, v: float, w: float, pose: Pose2D, pred) -> bool:
+        """Whether the person rule would let (v, w) through, hold timers aside: it keeps
+        ``person_clearance`` over the horizon, or it evades (``pred`` over ``evade_horizon``)."""
+        near, _ = self.gap_from(pred, v, w, pose)
+        return near >= self.config.person_clearance or self.evades(v, w, pose, pred)
+
     def _people_rule(self, v: float, w: float, pose: Pose2D, people, now: float) -> list[Action]:
         """Stop if a predicted person comes within ``person_clearance`` while moving, unless
         the command evades a person predicted to walk into the standing robot."""
@@ -741,16 +735,14 @@ class SafetySupervisor:
         moving = abs(v) > MOVE_EPS or abs(w) > MOVE_EPS
         if not moving:
             return self._hold(Rule.PERSON, now)
-        pred = self.predict_people(people, now)
-        worst, who = self.gap_from(pred, v, w, pose)
+        pred = self.predict_people(people, now, cfg.evade_horizon if cfg.evade else None)
+        worst, who = self.gap_from(pred, v, w, pose)  # over the normal horizon
         if who is None:
             return self._hold(Rule.PERSON, now)
         held = [] if worst < cfg.person_clearance else self._hold(Rule.PERSON, now)
         if worst >= cfg.person_clearance and not held:
             return []
-        if cfg.evade and self.evades(
-            v, w, pose, self.predict_people(people, now, cfg.evade_horizon)
-        ):
+        if self.evades(v, w, pose, pred):
             self._violation[Rule.PERSON] = now
             return [
                 Action(
