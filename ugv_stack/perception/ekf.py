@@ -16,7 +16,9 @@ residual is wrapped to (-pi, pi].
 
 Built on filterpy's ``KalmanFilter`` (the nonlinear mean enters as the control term, the
 Jacobian F propagates P): its ``ExtendedKalmanFilter.update`` calls ``scipy.linalg.inv``, which
-costs about 0.7 ms per 5x5 inverse with SciPy 1.17 here against 6 us for ``numpy.linalg.inv``.
+costs about 0.7 ms per 5x5 inverse with SciPy 1.17 here against 6 us for ``numpy.linalg.inv``;
+``KalmanFilter`` takes its inverse from its ``inv`` attribute, set to :func:`small_inv` (closed
+form for the 1x1 IMU and 2x2 twist innovations, ``numpy.linalg.inv`` above).
 Per message there is one filterpy ``predict`` (skipped when the step is zero, e.g. the IMU sample
 stamped with the odometry message just fused: F = I, Q = 0) and one ``update``, with F, Q, H and
 the control buffer preallocated and filled in place; the gate reuses the innovation ``y`` and
@@ -82,6 +84,24 @@ class EstimatedState:
     w: float
     cov: np.ndarray
     stamp: float
+
+
+def small_inv(S: np.ndarray) -> np.ndarray:
+    """Inverse of an innovation covariance ``S``: closed form for 1x1 and 2x2 (a few times
+    faster than ``numpy.linalg.inv`` at this size), numpy above; LinAlgError when singular."""
+    n = S.shape[0]
+    if n == 1:
+        a = float(S[0, 0])
+        if a == 0.0 or not math.isfinite(a):
+            raise np.linalg.LinAlgError("singular 1x1 innovation covariance")
+        return np.array([[1.0 / a]])
+    if n == 2:
+        a, b, c, d = float(S[0, 0]), float(S[0, 1]), float(S[1, 0]), float(S[1, 1])
+        det = a * d - b * c
+        if det == 0.0 or not math.isfinite(det):
+            raise np.linalg.LinAlgError("singular 2x2 innovation covariance")
+        return np.array([[d / det, -b / det], [-c / det, a / det]])
+    return np.linalg.inv(S)
 
 
 @dataclass
@@ -162,7 +182,8 @@ class OdomEKF:
         self.fuse_pose = fuse_pose
         self.fuse_twist = fuse_twist
         self.counters = EkfCounters()
-        self._kf = KalmanFilter(dim_x=DIM_X, dim_z=1)  # numpy inv; see the module docstring
+        self._kf = KalmanFilter(dim_x=DIM_X, dim_z=1)
+        self._kf.inv = small_inv  # filterpy's hook for S^-1; see the module docstring
         # Preallocated, filled in place per step (filterpy never keeps references to them).
         self._F = np.eye(DIM_X)
         self._Q = np.zeros((DIM_X, DIM_X))

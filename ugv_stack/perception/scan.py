@@ -36,10 +36,17 @@ class CleanScan:
     stamp: float
 
     def points(self) -> np.ndarray:
-        """Valid returns (not free beams) as (n, 2) points [m] in the robot frame."""
-        m = self.valid & ~self.free
-        r, a = self.ranges[m], self.angles[m]
-        return np.column_stack([r * np.cos(a), r * np.sin(a)])
+        """Valid returns (not free beams) as (n, 2) points [m] in the robot frame.
+
+        Computed once per scan (the supervisor asks on every decision) and read-only."""
+        pts = self.__dict__.get("_points")
+        if pts is None:
+            m = self.valid & ~self.free
+            r, a = self.ranges[m], self.angles[m]
+            pts = np.column_stack([r * np.cos(a), r * np.sin(a)])
+            pts.flags.writeable = False
+            self.__dict__["_points"] = pts  # a cache, not a field: bypasses frozen on purpose
+        return pts
 
 
 @dataclass(frozen=True)

@@ -285,6 +285,10 @@ class SafetySupervisor:
         self.rule_ticks: Counter[str] = Counter()  # ticks by the winning rule
         self.events = 0
         self._tree = None
+        self._returns_memo: tuple | None = None  # (scan, moved, points, squared ranges)
+        self._pred_memo: tuple | None = None  # (key, tracks, prediction) of the last call
+        self._gap_memo: dict = {}  # (v, w, pose, horizon) -> gap_from, for _gap_pred only
+        self._gap_pred: PeoplePrediction | None = None
         self._circles = np.zeros((0, 2))
         self._radii = np.zeros(0)
         self._n_plants = 0
@@ -484,14 +488,10 @@ class SafetySupervisor:
         poses = arc_poses((0.0, 0.0, 0.0), v, w, times)
         acts: list[Action] = []
         # Returns inside the swept area.
-        pts = clean.points()
-        if len(pts) and (moved[0] or moved[1] or moved[2]):
-            c, s = math.cos(moved[2]), math.sin(moved[2])
-            dx, dy = pts[:, 0] - moved[0], pts[:, 1] - moved[1]
-            pts = np.column_stack([c * dx + s * dy, -s * dx + c * dy])
+        pts, r2 = self._returns(clean, moved)
         if len(pts):
             reach = L + self._rfp + cfg.lateral_margin + 1e-6
-            pts = pts[np.einsum("ij,ij->i", pts, pts) <= reach * reach]
+            pts = pts[r2 <= reach * reach]
         violated = False
         if len(pts):
             D = fp.distance(poses, pts) - cfg.lateral_margin  # (K, N)
@@ -542,6 +542,23 @@ class SafetySupervisor:
             acts += self._unknown_rule(poses[arc_s <= S], sectors, moved)
         return acts
 
+    def _returns(self, clean: CleanScan, moved: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The scan's returns moved into the current robot frame (``moved``: the robot's pose
+        in the scan's frame) and their squared ranges [m^2]; the last answer is remembered
+        (several commands are judged against one scan and pose in a tick)."""
+        key = (float(moved[0]), float(moved[1]), float(moved[2]))
+        m = self._returns_memo
+        if m is not None and m[0] is clean and m[1] == key:
+            return m[2], m[3]
+        pts = clean.points()
+        if len(pts) and (key[0] or key[1] or key[2]):
+            c, s = math.cos(key[2]), math.sin(key[2])
+            dx, dy = pts[:, 0] - key[0], pts[:, 1] - key[1]
+            pts = np.column_stack([c * dx + s * dy, -s * dx + c * dy])
+        r2 = np.einsum("ij,ij->i", pts, pts) if len(pts) else np.zeros(0)
+        self._returns_memo = (clean, key, pts, r2)
+        return pts, r2
+
     def _all_mapped(self, pts: np.ndarray, pose: Pose2D | None) -> bool:
         """Whether every return ``pts`` (robot frame [m]) lies within ``mapped_tol`` of a
         mapped plant's or stone's surface (False without a map or a pose)."""
@@ -559,6 +576,11 @@ class SafetySupervisor:
         """Stop when the area swept within S (beyond the current footprint) is unknown."""
         if len(poses) < 2 or len(sectors.centers) == 0:
             return []
+        cen = sectors.centers
+        width = float(cen[1] - cen[0]) if len(cen) > 1 else 2 * math.pi
+        full = width * len(cen) >= 2 * math.pi - 1e-9
+        if full and not sectors.unknown.any():
+            return []  # a full circle of known sectors: nothing swept can be unknown
         fp, m, ring = self.footprint, self.config.lateral_margin, self._ring
         c, s = np.cos(poses[1:, 2])[:, None], np.sin(poses[1:, 2])[:, None]
         px = poses[1:, None, 0] + c * ring[None, :, 0] - s * ring[None, :, 1]
@@ -575,20 +597,17 @@ class SafetySupervisor:
         sx = moved[0] + cm * pts[:, 0] - sm * pts[:, 1]
         sy = moved[1] + sm * pts[:, 0] + cm * pts[:, 1]
         bearing = np.arctan2(sy, sx)
-        c = sectors.centers
-        width = float(c[1] - c[0]) if len(c) > 1 else 2 * math.pi
-        lo = float(c[0]) - width / 2
+        lo = float(cen[0]) - width / 2
         k = np.floor((bearing - lo) / width).astype(np.int64)
-        full = width * len(c) >= 2 * math.pi - 1e-9
         if full:
-            k %= len(c)
-        inside = (k >= 0) & (k < len(c))
+            k %= len(cen)
+        inside = (k >= 0) & (k < len(cen))
         unknown = not inside.all() or bool(sectors.unknown[k[inside]].any())
         if not unknown:
             return []
         bad = k[inside][sectors.unknown[k[inside]]]
         where = (
-            f"sector {int(bad[0])} ({math.degrees(float(c[bad[0]])):.0f} deg)"
+            f"sector {int(bad[0])} ({math.degrees(float(cen[bad[0]])):.0f} deg)"
             if len(bad)
             else "outside the scan's field of view"
         )
@@ -633,6 +652,17 @@ class SafetySupervisor:
         if not tracks:
             return None
         h = cfg.horizon if horizon is None else max(float(horizon), cfg.horizon)
+        # One tick asks several times (each rule, the runtime's evasion): the same tracks at
+        # the same time give the same prediction. The memo holds the tracks, so ids stay theirs.
+        key = (now, h, tuple(map(id, tracks)))
+        if self._pred_memo is not None and self._pred_memo[0] == key:
+            return self._pred_memo[2]
+        pred = self._predict(tracks, now, h)
+        self._pred_memo = (key, tracks, pred)
+        return pred
+
+    def _predict(self, tracks: list, now: float, h: float) -> PeoplePrediction:
+        cfg = self.config
         t = cfg.step * np.arange(0, int(round(h / cfg.step)) + 1)
         p, vel, P, lag = [], [], [], []
         for tr in tracks:
@@ -683,9 +713,19 @@ class SafetySupervisor:
             return math.inf, None
         if pred.malformed is not None:
             return -math.inf, pred.malformed
+        # The rules, the evasion test and the runtime ask the same questions of one prediction
+        # within a tick: remembered per prediction (which is immutable).
+        if pred is not self._gap_pred or len(self._gap_memo) > 256:
+            self._gap_pred, self._gap_memo = pred, {}
+        key = (v, w, pose, horizon)
+        hit = self._gap_memo.get(key)
+        if hit is not None:
+            return hit
         gap = self._track_gaps(pred, ((v, w),), pose, horizon)[0]  # (T,)
         j = int(np.argmin(gap))
-        return float(gap[j]), pred.tracks[j]
+        out = (float(gap[j]), pred.tracks[j])
+        self._gap_memo[key] = out
+        return out
 
     def gaps_from(
         self, pred, cmds: np.ndarray, pose: Pose2D, horizon: float | None = None
