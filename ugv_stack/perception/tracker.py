@@ -37,6 +37,7 @@ from scipy.spatial import cKDTree
 
 from ugv_stack.field import FieldMap
 from ugv_stack.messages import Pose2D
+from ugv_stack.perception.ekf import small_inv
 from ugv_stack.perception.scan import CleanScan
 
 CLUSTER_GAP_M = 0.25  # neighbouring returns closer than this belong to one object [m]
@@ -125,6 +126,7 @@ class _TrackState:
         kf.P = np.diag([meas_std**2, meas_std**2, INIT_VEL_STD**2, INIT_VEL_STD**2])
         kf.H = H_POS.copy()
         kf.R = np.eye(2) * meas_std**2
+        kf.inv = small_inv  # closed-form 2x2 innovation inverse (filterpy's hook)
         self.kf = kf
         self.id = tid
         self.born = stamp

@@ -285,6 +285,8 @@ class SafetySupervisor:
         self.rule_ticks: Counter[str] = Counter()  # ticks by the winning rule
         self.events = 0
         self._tree = None
+        self._goal_memo: tuple | None = None  # ((x, y), reason) of the last goal checked
+        self._angles_memo: tuple | None = None  # (scan, its beam angles are all finite)
         self._returns_memo: tuple | None = None  # (scan, moved, points, squared ranges)
         self._pred_memo: tuple | None = None  # (key, tracks, prediction) of the last call
         self._gap_memo: dict = {}  # (v, w, pose, horizon) -> gap_from, for _gap_pred only
@@ -420,7 +422,7 @@ class SafetySupervisor:
             stale(self._scan_stamp(inp), cfg.scan_timeout, "scan", Rule.SCAN_TIMEOUT)
             if len(inp.clean.angles) == 0:
                 out.append(_stop(Rule.SCAN_INVALID, "empty scan"))
-            elif not np.isfinite(inp.clean.angles).all():
+            elif not self._angles_finite(inp.clean):
                 out.append(_stop(Rule.SCAN_INVALID, "scan beam angles are not finite"))
         # Odometry and state.
         stale(inp.odom_stamp, cfg.odom_timeout, "odometry", Rule.ODOM_TIMEOUT)
@@ -434,21 +436,37 @@ class SafetySupervisor:
             gx, gy = inp.goal
             if not _finite(gx, gy):
                 out.append(_stop(Rule.GOAL_IN_PLANT, f"goal is not finite: {inp.goal!r}"))
-            elif self._tree is not None:
-                need = self._rfp + cfg.plant_clearance
-                idx = self._tree.query_ball_point((gx, gy), need + self._rmax)
-                if idx:
-                    d = np.hypot(*(self._circles[idx] - (gx, gy)).T) - self._radii[idx]
-                    j = int(np.argmin(d))
-                    if d[j] < need:
-                        out.append(
-                            _stop(
-                                Rule.GOAL_IN_PLANT,
-                                f"goal ({gx:.2f}, {gy:.2f}) is {d[j]:.3f} m from "
-                                f"{self._obstacle_name(idx[j])} (< {need:.3f} m)",
-                            )
-                        )
+            else:
+                reason = self._goal_in_plant(float(gx), float(gy))
+                if reason:
+                    out.append(_stop(Rule.GOAL_IN_PLANT, reason))
         return out
+
+    def _angles_finite(self, clean: CleanScan) -> bool:
+        m = self._angles_memo
+        if m is None or m[0] is not clean:
+            m = self._angles_memo = (clean, bool(np.isfinite(clean.angles).all()))
+        return m[1]
+
+    def _goal_in_plant(self, gx: float, gy: float) -> str:
+        """Why the goal (gx, gy) [m] lies inside a plant's clearance ("" if it does not);
+        remembered for the last goal (asked every tick)."""
+        if self._goal_memo is not None and self._goal_memo[0] == (gx, gy):
+            return self._goal_memo[1]
+        reason = ""
+        if self._tree is not None:
+            need = self._rfp + self.config.plant_clearance
+            idx = self._tree.query_ball_point((gx, gy), need + self._rmax)
+            if idx:
+                d = np.hypot(*(self._circles[idx] - (gx, gy)).T) - self._radii[idx]
+                j = int(np.argmin(d))
+                if d[j] < need:
+                    reason = (
+                        f"goal ({gx:.2f}, {gy:.2f}) is {d[j]:.3f} m from "
+                        f"{self._obstacle_name(idx[j])} (< {need:.3f} m)"
+                    )
+        self._goal_memo = ((gx, gy), reason)
+        return reason
 
     def _obstacle_name(self, i: int) -> str:
         if self.field is not None and i < self._n_plants:
