@@ -8,7 +8,8 @@ Stages (each small and testable alone):
 
 1. sense — :func:`~ugv_stack.perception.scan.clean_scan` and sectors for every scan; the EKF
    (:class:`~ugv_stack.perception.ekf.OdomEKF`) for odometry and IMU; the people tracker.
-2. estimate — the EKF state at ``now``, mapped into the field frame by ``map_from_odom``.
+2. estimate — the EKF state at ``now``, mapped into the field frame by ``map_from_odom``, which
+   :class:`~ugv_stack.perception.localise.MapMatcher` corrects on every scan (``localise``).
 3. decide — the global path (A* on the field grid) gives the sub-goal ``lookahead_m`` ahead;
    :func:`~ugv_stack.policy.observation.build_observation` and the ONNX policy give (v, w).
 4. shield — :class:`~ugv_stack.safety.supervisor.SafetySupervisor` returns the safe command.
@@ -24,7 +25,8 @@ or returns something other than two numbers gives a non-finite command, which th
 stops (without the supervisor: a zero command).
 
 Frames: the EKF runs in ``odom``; ``map_from_odom`` (Pose2D) places odom in the field frame
-(identity when the robot's odometry was started at its field pose, as in the simulator).
+(identity when the robot's odometry was started at its field pose, as in the simulator); the
+map match keeps it right as the odometry drifts (REP-105: odom stays continuous).
 """
 
 from __future__ import annotations
@@ -39,6 +41,7 @@ import numpy as np
 from ugv_stack.field import FieldMap
 from ugv_stack.messages import Goal, GoalStatus, Imu, Odometry, Pose2D, Scan, Twist
 from ugv_stack.perception.ekf import EstimatedState, OdomEKF
+from ugv_stack.perception.localise import LocaliseConfig, MapMatcher, apply_step
 from ugv_stack.perception.scan import CleanScan, Sectors, clean_scan, scan_sectors
 from ugv_stack.perception.tracker import PeopleTracker
 from ugv_stack.planning import Grid, astar, build_grid, lookahead_point, path_length
@@ -84,6 +87,8 @@ class RuntimeConfig:
     replan_m: float = 0.6  # replan when this far from the path [m]
     time_limit_slack_s: float = 30.0  # goal time limit = 3 * path / v_max + slack [s]
     scan_yaw_offset: float = 0.0  # base_scan yaw in base_footprint [rad]
+    scan_xy_offset: tuple[float, float] = (-0.032, 0.0)  # base_scan in base_footprint [m]
+    # (TurtleBot3 Burger URDF: the LiDAR sits 0.032 m behind the wheel axle)
     scan_max_range_m: float = 3.5  # usable LiDAR range [m]
     scan_far_is_free: bool = False  # returns beyond the driver's range_max count as free
     use_supervisor: bool = True  # False only for benchmarks (side by side)
@@ -104,6 +109,7 @@ class RuntimeConfig:
     # (also the default supervisor's ``evade`` rule; False = a plain protective stop)
     evade_tries: int = 3  # best-ranked evasion candidates offered to the supervisor per tick
     evade_approach_m: float = 0.3  # evade only people predicted to come this much closer [m]
+    localise: bool = True  # correct map -> odom by matching each scan to the field map
 
 
 @dataclass
@@ -183,6 +189,8 @@ class Runtime:
         self._evading: int | None = None  # index of last tick's evasive command
         self.ekf = OdomEKF()
         self.tracker = PeopleTracker(field_map)
+        self.matcher = MapMatcher(field_map, LocaliseConfig()) if config.localise else None
+        self.map_corrections = 0  # scans whose map match corrected map_from_odom
         self.clean: CleanScan | None = None
         self.sectors: Sectors | None = None
         self.scan_stamp: float | None = None
@@ -244,12 +252,22 @@ class Runtime:
             yaw_offset=self.cfg.scan_yaw_offset,
             max_range=self.cfg.scan_max_range_m,
             far_is_free=self.cfg.scan_far_is_free,
+            origin=self.cfg.scan_xy_offset,
         )
         sectors = scan_sectors(clean, self.layout.n_sectors, self.layout.fov_rad)
         self.clean, self.sectors, self.scan_stamp = clean, sectors, stamp
         st = self.ekf.state(stamp)
         if st is not None:
-            self.tracker.update(clean, self._to_map(st.pose), stamp)
+            pose = self._to_map(st.pose)
+            if self.matcher is not None:
+                step = self.matcher.step(clean.points(), pose)
+                if step is not None:
+                    self.map_from_odom = apply_step(
+                        self.map_from_odom, st.pose, step, self.matcher.config
+                    )
+                    self.map_corrections += 1
+                    pose = self._to_map(st.pose)
+            self.tracker.update(clean, pose, stamp)
 
     def _odom_fresh(self, now: float) -> bool:
         """Odometry arrived within the supervisor's odometry timeout of ``now``."""

@@ -26,7 +26,11 @@ UNKNOWN_FRACTION = 0.5  # a sector with more invalid beams than this is unknown
 
 @dataclass(frozen=True)
 class CleanScan:
-    """A cleaned scan in the robot frame: per beam angle [rad], range [m], validity."""
+    """A cleaned scan: per beam angle [rad] (robot-frame orientation), range [m], validity.
+
+    Angles and ranges are about the sensor, which sits at ``origin`` (x, y) [m] in the robot
+    frame (base_scan in base_footprint); :meth:`points` gives robot-frame points.
+    """
 
     angles: np.ndarray  # wrapped to [-pi, pi)
     ranges: np.ndarray  # metres; +inf beams set to range_max; invalid beams NaN
@@ -34,6 +38,7 @@ class CleanScan:
     free: np.ndarray  # bool: +inf beams (no return up to range_max)
     range_max: float
     stamp: float
+    origin: tuple[float, float] = (0.0, 0.0)
 
     def points(self) -> np.ndarray:
         """Valid returns (not free beams) as (n, 2) points [m] in the robot frame.
@@ -44,6 +49,8 @@ class CleanScan:
             m = self.valid & ~self.free
             r, a = self.ranges[m], self.angles[m]
             pts = np.column_stack([r * np.cos(a), r * np.sin(a)])
+            if self.origin[0] or self.origin[1]:
+                pts += self.origin
             pts.flags.writeable = False
             self.__dict__["_points"] = pts  # a cache, not a field: bypasses frozen on purpose
         return pts
@@ -89,8 +96,10 @@ def clean_scan(
     self_radius: float = SELF_RADIUS_M,
     max_range: float | None = None,
     far_is_free: bool = False,
+    origin: tuple[float, float] = (0.0, 0.0),
 ) -> CleanScan:
-    """Clean ``scan``; ``yaw_offset`` [rad] rotates the scan frame into the robot frame.
+    """Clean ``scan``; ``yaw_offset`` [rad] rotates the scan frame into the robot frame and
+    ``origin`` (x, y) [m] is the sensor's position in it.
 
     ``max_range`` caps the usable range (defaults to ``scan.range_max``; LDS-02 drivers report
     100 m although the sensor reaches 8 m). ``far_is_free`` treats finite returns beyond the
@@ -107,7 +116,7 @@ def clean_scan(
     if n == 0 or not math.isfinite(scan.angle_min) or not math.isfinite(scan.angle_increment):
         empty = np.zeros(0)
         return CleanScan(
-            empty, empty, empty.astype(bool), empty.astype(bool), rmax, scan.header.stamp
+            empty, empty, empty.astype(bool), empty.astype(bool), rmax, scan.header.stamp, origin
         )
     angles = beam_angles(n, scan.angle_min, scan.angle_increment, yaw_offset)
     far_limit = np.inf if far_is_free else float(scan.range_max)
@@ -120,7 +129,8 @@ def clean_scan(
     out[free] = rmax
     out[too_close] = max(rmin, 0.0)
     valid = in_range | free | too_close
-    return CleanScan(angles, out, valid, free & ~in_range, rmax, scan.header.stamp)
+    origin = (float(origin[0]), float(origin[1]))
+    return CleanScan(angles, out, valid, free & ~in_range, rmax, scan.header.stamp, origin)
 
 
 def _sector_bins(angles: np.ndarray, n_sectors: int, fov: float) -> tuple:

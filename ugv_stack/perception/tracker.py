@@ -343,12 +343,12 @@ class PeopleTracker:
 
     # -- detection -------------------------------------------------------------------
     def _world_points(self, clean: CleanScan, pose: Pose2D) -> np.ndarray:
-        m = clean.valid & ~clean.free
-        r, a = clean.ranges[m], clean.angles[m]
-        keep = np.isfinite(r) & (r <= MAX_RANGE_M)
-        r, a = r[keep], a[keep]
-        ang = a + pose.yaw
-        return np.column_stack([pose.x + r * np.cos(ang), pose.y + r * np.sin(ang)])
+        r = clean.ranges[clean.valid & ~clean.free]  # the beams of clean.points(), in order
+        p = clean.points()[np.isfinite(r) & (r <= MAX_RANGE_M)]  # robot frame
+        c, s = math.cos(pose.yaw), math.sin(pose.yaw)
+        return np.column_stack(
+            [pose.x + c * p[:, 0] - s * p[:, 1], pose.y + s * p[:, 0] + c * p[:, 1]]
+        )
 
     def _static_mask(
         self, pts: np.ndarray, origin: tuple[float, float] | None = None
