@@ -12,7 +12,7 @@ from sim.sil import SilSession
 from ugv_stack.commands.demo import DEMO_START, load_demo_goals
 from ugv_stack.field import DEMO_FIELD, field_from_dict, load_field
 from ugv_stack.fieldgen import generate_field
-from ugv_stack.messages import Goal, Pose2D
+from ugv_stack.messages import Pose2D
 from ugv_stack.perception.localise import LocaliseConfig, MapMatcher, MatchStep, apply_step
 from ugv_stack.perception.scan import CleanScan
 from ugv_stack.policy.heuristic import HeadingPolicy
