@@ -156,3 +156,31 @@ def test_runtime_steps_out_of_the_way_of_a_person_walking_at_it():
     assert not any(c["kind"] == "person" for c in on.contacts)
     assert "evade" in {e["rule"] for e in on.interventions}
     assert abs(on.trajectory[-1][1] - 1.5) > 0.3  # it left the person's line
+
+
+def test_a_goal_round_the_end_of_a_row_is_reached_without_cutting_the_corner():
+    """The goal lies just north of a row's east end, the robot south of it: steering straight
+    at the goal (or at a carrot 1 m along the path) would cut across the last plant, where the
+    supervisor stops it for good; sub-goals with a clear line of sight take it round the end
+    (without them this mission ends at its time limit)."""
+    row = field_from_dict(
+        {
+            "name": "row",
+            "size": [6.0, 4.0],
+            "crop_rows": [
+                {"start": [1.0, 2.0], "end": [3.4, 2.0], "plant_spacing": 0.3, "plant_radius": 0.08}
+            ],
+        }
+    )
+    res = run_mission(
+        row,
+        [Goal("g", 3.2, 2.45, "P")],
+        HeadingPolicy(),
+        start=Pose2D(3.0, 1.6, 0.0),
+        seed=0,
+        mode="static",
+    )
+    (g,) = res.goals
+    assert g.outcome == "sprayed" and g.final_error_m <= 0.2 and g.time_s < 20.0
+    assert res.contacts == []
+    assert "protective_field" not in {e["rule"] for e in res.interventions}

@@ -330,3 +330,51 @@ def lookahead_point(
             remaining -= seg_len
         m += len(lens)
     return path[-1].copy(), k
+
+
+def line_clear(
+    grid: Grid,
+    a: tuple[float, float],
+    b: tuple[float, float],
+    min_clearance: float,
+    skip_m: float = 0.1,
+    step_m: float = 0.05,
+) -> bool:
+    """Whether the segment a -> b [m] keeps ``min_clearance`` [m] from every mapped surface
+    (grid clearance at samples every ``step_m``), ignoring its first ``skip_m`` (the robot may
+    already stand closer than that to a plant)."""
+    ax, ay = float(a[0]), float(a[1])
+    dx, dy = float(b[0]) - ax, float(b[1]) - ay
+    length = math.hypot(dx, dy)
+    if length <= skip_m:
+        return True
+    s = np.arange(skip_m, length + 1e-9, step_m)
+    s = np.append(s, length) if s[-1] < length - 1e-9 else s
+    res = grid.resolution
+    nx, ny = grid.clearance.shape
+    i = np.clip(((ax + dx * s / length) / res).astype(np.intp), 0, nx - 1)
+    j = np.clip(((ay + dy * s / length) / res).astype(np.intp), 0, ny - 1)
+    return bool(np.all(grid.clearance[i, j] >= min_clearance))
+
+
+def visible_carrot(
+    path: np.ndarray,
+    position: tuple[float, float],
+    carrot: np.ndarray,
+    progress: int,
+    grid: Grid,
+    min_clearance: float,
+) -> np.ndarray:
+    """``carrot`` if the straight line to it from ``position`` is clear (:func:`line_clear`),
+    else the farthest path vertex between ``progress`` and the carrot that is: a policy steering
+    straight at a carrot behind a plant's corner cuts the corner. The carrot when none is."""
+    if line_clear(grid, position, carrot, min_clearance):
+        return carrot
+    p = np.asarray(position, dtype=np.float64)
+    ahead = path[progress:]
+    d = np.hypot(*(ahead - np.asarray(carrot, dtype=np.float64)).T)
+    last = progress + int(np.argmin(d))  # the vertex the carrot lies at
+    for k in range(last, progress, -1):
+        if line_clear(grid, p, path[k], min_clearance):
+            return path[k].copy()
+    return carrot

@@ -44,7 +44,15 @@ from ugv_stack.perception.ekf import EstimatedState, OdomEKF
 from ugv_stack.perception.localise import LocaliseConfig, MapMatcher, apply_step
 from ugv_stack.perception.scan import CleanScan, Sectors, clean_scan, scan_sectors
 from ugv_stack.perception.tracker import PeopleTracker
-from ugv_stack.planning import Grid, astar, build_grid, lookahead_point, path_length
+from ugv_stack.planning import (
+    Grid,
+    astar,
+    build_grid,
+    line_clear,
+    lookahead_point,
+    path_length,
+    visible_carrot,
+)
 from ugv_stack.policy.observation import (
     DEFAULT_LAYOUT,
     ObservationLayout,
@@ -84,6 +92,9 @@ class RuntimeConfig:
     # (tighter than the 0.20 m spray radius: odometry drifts by several centimetres)
     spray_s: float = 1.0  # standstill while spraying [s]
     lookahead_m: float = 1.0  # sub-goal distance along the global path [m]
+    carrot_clearance_m: float = 0.16  # the straight line to the sub-goal keeps the robot centre
+    # this far from plants (footprint 0.105 + the supervisor's 0.05 m), else a nearer path
+    # vertex is the sub-goal; 0 = always the lookahead point (or the goal once within reach) [m]
     replan_m: float = 0.6  # replan when this far from the path [m]
     time_limit_slack_s: float = 30.0  # goal time limit = 3 * path / v_max + slack [s]
     scan_yaw_offset: float = 0.0  # base_scan yaw in base_footprint [rad]
@@ -458,8 +469,14 @@ class Runtime:
             carrot, g.progress = lookahead_point(
                 g.path, (pose.x, pose.y), self.cfg.lookahead_m, g.progress
             )
-            if math.hypot(g.goal.x - pose.x, g.goal.y - pose.y) <= self.cfg.lookahead_m:
-                carrot = np.array([g.goal.x, g.goal.y])
+            here, clr = (pose.x, pose.y), self.cfg.carrot_clearance_m
+            goal_xy = (g.goal.x, g.goal.y)
+            if math.hypot(goal_xy[0] - pose.x, goal_xy[1] - pose.y) <= self.cfg.lookahead_m and (
+                clr <= 0 or line_clear(self.grid, here, goal_xy, clr)
+            ):
+                carrot = np.array(goal_xy)
+            elif clr > 0:
+                carrot = visible_carrot(g.path, here, carrot, g.progress, self.grid, clr)
             subgoal = (float(carrot[0]), float(carrot[1]))
             gd, ga = goal_in_robot_frame(pose, subgoal)
             people = None
