@@ -61,8 +61,10 @@ from ugv_stack.policy.observation import (
     people_slots,
     twist_to_action,
 )
+from ugv_stack.safety.geometry import arc_points
 from ugv_stack.safety.supervisor import SafetyConfig, SafetyInputs, SafetySupervisor
 from ugv_stack.safety.types import ActionType, Decision, Event
+from ugv_stack.safety.walkways import Walkways
 
 BLOCKING_RULES = frozenset({"protective_field", "crop", "unknown_sector", "approach", "hold"})
 EVADE_KEEP_M = 0.05  # keep last tick's evasive command while within this of the best [m]
@@ -120,6 +122,8 @@ class RuntimeConfig:
     # (also the default supervisor's ``evade`` rule; False = a plain protective stop)
     evade_tries: int = 3  # best-ranked evasion candidates offered to the supervisor per tick
     evade_approach_m: float = 0.3  # evade only people predicted to come this much closer [m]
+    evade_walkway_weight: float = 1.0  # evasion ranking: gap [m] + weight * distance from the
+    evade_walkway_m: float = 0.6  # map's walkways at the horizon, counted up to this [m]
     localise: bool = True  # correct map -> odom by matching each scan to the field map
 
 
@@ -200,6 +204,7 @@ class Runtime:
         self._evading: int | None = None  # index of last tick's evasive command
         self.ekf = OdomEKF()
         self.tracker = PeopleTracker(field_map)
+        self._walkways = Walkways(field_map.people) if field_map.people else None
         self.matcher = MapMatcher(field_map, LocaliseConfig()) if config.localise else None
         self.map_corrections = 0  # scans whose map match corrected map_from_odom
         self.clean: CleanScan | None = None
@@ -401,9 +406,24 @@ class Runtime:
             if keep >= below:
                 return None
         gaps = sup.gaps_from(pred, EVADE_CANDIDATES, pose, h)
-        order = [int(i) for i in np.argsort(-gaps, kind="stable") if gaps[i] > keep]
+        # Rank: predicted gap, plus distance from the map's walkways (people walk them) where
+        # the evasion ends, minus a penalty for running into mapped plants, stones or the fence.
+        times = np.linspace(h / 6, h, 6)
+        xy = arc_points((pose.x, pose.y, pose.yaw), EVADE_CANDIDATES, times)  # (M, 6, 2)
+        res = self.grid.resolution
+        nx, ny = self.grid.clearance.shape
+        ci = np.clip((xy[..., 0] / res).astype(np.intp), 0, nx - 1)
+        cj = np.clip((xy[..., 1] / res).astype(np.intp), 0, ny - 1)
+        blocked = self.grid.clearance[ci, cj].min(axis=1) < self.cfg.carrot_clearance_m
+        score = gaps - 10.0 * blocked
+        if self._walkways is not None:
+            off = self._walkways.distance(xy[:, -1])
+            score = score + self.cfg.evade_walkway_weight * np.minimum(
+                off, self.cfg.evade_walkway_m
+            )
+        order = [int(i) for i in np.argsort(-score, kind="stable") if gaps[i] > keep]
         last = self._evading
-        if last is not None and last in order and gaps[last] >= gaps[order[0]] - EVADE_KEEP_M:
+        if last is not None and last in order and score[last] >= score[order[0]] - EVADE_KEEP_M:
             order.remove(last)  # keep going the way it started (no dithering between ties)
             order.insert(0, last)
         for i in order[: self.cfg.evade_tries]:

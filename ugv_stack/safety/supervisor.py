@@ -23,7 +23,9 @@ Rules (names in :class:`~ugv_stack.safety.types.Rule`):
   (turning in place with the circular footprint, backing away) stay allowed;
 * people: over the same horizon, any confirmed track's predicted position (radius
   ``person_radius`` + ``person_sigma_k`` sigma(t), sigma grown with the track covariance) comes
-  closer than ``person_clearance`` to the footprint while the robot moves -> stop;
+  closer than ``person_clearance`` to the footprint while the robot moves -> stop; a track
+  walking along one of the map's walkways is also predicted along it, round its corners
+  (``walkway_prediction``, :mod:`~ugv_stack.safety.walkways`), and the closer prediction counts;
 * evade: the one exception to the person stop. People here do not yield, and a stopped robot
   is no safer than a moving one if a person is predicted to walk into it: when standing still
   is predicted (over ``evade_horizon``) to bring a person within ``evade_below`` of the
@@ -75,6 +77,7 @@ from ugv_stack.safety.geometry import (
     stopping_distance,
 )
 from ugv_stack.safety.types import PASS, Action, ActionType, Decision, Event, Rule
+from ugv_stack.safety.walkways import Walkways
 
 if TYPE_CHECKING:
     from ugv_stack.perception.ekf import EstimatedState
@@ -146,6 +149,7 @@ class SafetyConfig:
     person_sigma_k: float = 1.0  # uncertainty radius = k * sigma(t) [-]
     person_accel_std: float = 1.0  # walking acceleration std for sigma(t) [m/s^2]
     max_person_sigma: float = 0.3  # cap on sigma(t) [m]
+    walkway_prediction: bool = True  # also predict tracks along the map's walkways (corners)
     evade: bool = True  # allow evading a person predicted to walk into the standing robot
     evade_horizon: float = 3.0  # look-ahead for "a person walks into the standing robot" [s]
     evade_below: float = 0.0  # standing-still gap [m] below which evasion is considered
@@ -181,6 +185,10 @@ class SafetyConfig:
         if not isinstance(self.min_points, int) or not 1 <= self.min_points <= 100:
             raise ValueError(
                 f"SafetyConfig.min_points: must be an int in [1, 100], got {self.min_points!r}"
+            )
+        if not isinstance(self.walkway_prediction, bool):
+            raise ValueError(
+                f"SafetyConfig.walkway_prediction: expected a bool, got {self.walkway_prediction!r}"
             )
         if not isinstance(self.evade, bool):
             raise ValueError(f"SafetyConfig.evade: expected a bool, got {self.evade!r}")
@@ -285,6 +293,11 @@ class SafetySupervisor:
         self.rule_ticks: Counter[str] = Counter()  # ticks by the winning rule
         self.events = 0
         self._tree = None
+        self._walkways = (
+            Walkways(field.people)
+            if field is not None and field.people and self.config.walkway_prediction
+            else None
+        )
         self._goal_memo: tuple | None = None  # ((x, y), reason) of the last goal checked
         self._angles_memo: tuple | None = None  # (scan, its beam angles are all finite)
         self._returns_memo: tuple | None = None  # (scan, moved, points, squared ranges)
@@ -708,7 +721,15 @@ class SafetySupervisor:
         reach = cfg.person_radius + cfg.person_sigma_k * np.minimum(
             np.sqrt(var), cfg.max_person_sigma
         )
-        return PeoplePrediction(tracks, t, q, reach + self._rfp, None)
+        reach = reach + self._rfp
+        if self._walkways is not None:  # a second prediction along the mapped walkways
+            extra = [(i, self._walkways.follow(p[i], vel[i], dt[i])) for i in range(len(tracks))]
+            extra = [(i, qi) for i, qi in extra if qi is not None]
+            if extra:
+                tracks = tracks + [tracks[i] for i, _ in extra]
+                q = np.concatenate([q, np.stack([qi for _, qi in extra])])
+                reach = np.concatenate([reach, reach[[i for i, _ in extra]]])
+        return PeoplePrediction(tracks, t, q, reach, None)
 
     def _track_gaps(self, pred, cmds, pose: Pose2D, horizon: float | None) -> np.ndarray:
         """(M, T) smallest predicted gap [m] to each track over ``horizon`` [s] (default: the
