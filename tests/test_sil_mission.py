@@ -95,8 +95,9 @@ def test_person_crossing_with_the_default_runtime_has_no_contact_while_moving():
 
 
 def test_stop_on_contact_ends_the_mission():
-    """The raw heuristic, carrot on the goal behind a stone (long lookahead), supervisor off:
-    it clips the stone; the mission stops there and the second goal is never started."""
+    """The raw heuristic, carrot on the goal behind a stone (long lookahead, no line-of-sight
+    sub-goals), supervisor off: it clips the stone; the mission stops there and the second goal
+    is never started."""
     goals = [Goal("g1", 5.0, 2.22, "P1"), Goal("g2", 1.0, 1.0, "P2")]
     res = run_mission(
         STONE,
@@ -106,7 +107,7 @@ def test_stop_on_contact_ends_the_mission():
         seed=0,
         mode="static",
         supervisor=False,
-        config=RuntimeConfig(lookahead_m=6.0),
+        config=RuntimeConfig(lookahead_m=6.0, carrot_clearance_m=0.0),
         stop_on_contact=True,
     )
     assert [g.outcome for g in res.goals] == ["collision"]
