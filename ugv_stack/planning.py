@@ -342,19 +342,23 @@ def line_clear(
 ) -> bool:
     """Whether the segment a -> b [m] keeps ``min_clearance`` [m] from every mapped surface
     (grid clearance at samples every ``step_m``), ignoring its first ``skip_m`` (the robot may
-    already stand closer than that to a plant)."""
+    already stand closer than that to a plant). Plain Python: a few dozen samples, early exit."""
     ax, ay = float(a[0]), float(a[1])
     dx, dy = float(b[0]) - ax, float(b[1]) - ay
     length = math.hypot(dx, dy)
     if length <= skip_m:
         return True
-    s = np.arange(skip_m, length + 1e-9, step_m)
-    s = np.append(s, length) if s[-1] < length - 1e-9 else s
-    res = grid.resolution
-    nx, ny = grid.clearance.shape
-    i = np.clip(((ax + dx * s / length) / res).astype(np.intp), 0, nx - 1)
-    j = np.clip(((ay + dy * s / length) / res).astype(np.intp), 0, ny - 1)
-    return bool(np.all(grid.clearance[i, j] >= min_clearance))
+    clr = grid.clearance
+    nx, ny = clr.shape
+    inv = 1.0 / grid.resolution
+    n = int(math.ceil((length - skip_m) / step_m))
+    for k in range(n + 1):
+        f = min(skip_m + k * step_m, length) / length
+        i = min(max(int((ax + dx * f) * inv), 0), nx - 1)
+        j = min(max(int((ay + dy * f) * inv), 0), ny - 1)
+        if clr[i, j] < min_clearance:
+            return False
+    return True
 
 
 def visible_carrot(

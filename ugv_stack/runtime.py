@@ -207,6 +207,7 @@ class Runtime:
         self._walkways = Walkways(field_map.people) if field_map.people else None
         self.matcher = MapMatcher(field_map, LocaliseConfig()) if config.localise else None
         self.map_corrections = 0  # scans whose map match corrected map_from_odom
+        self._pending_match: tuple[CleanScan, Pose2D] | None = None
         self.clean: CleanScan | None = None
         self.sectors: Sectors | None = None
         self.scan_stamp: float | None = None
@@ -274,16 +275,23 @@ class Runtime:
         self.clean, self.sectors, self.scan_stamp = clean, sectors, stamp
         st = self.ekf.state(stamp)
         if st is not None:
-            pose = self._to_map(st.pose)
+            self.tracker.update(clean, self._to_map(st.pose), stamp)
             if self.matcher is not None:
-                step = self.matcher.step(clean.points(), pose)
-                if step is not None:
-                    self.map_from_odom = apply_step(
-                        self.map_from_odom, st.pose, step, self.matcher.config
-                    )
-                    self.map_corrections += 1
-                    pose = self._to_map(st.pose)
-            self.tracker.update(clean, pose, stamp)
+                if self._pending_match is not None:
+                    self._match(*self._pending_match)  # not run yet: the scans come fast
+                self._pending_match = (clean, st.pose)  # matched on the next tick
+
+    def _match(self, clean: CleanScan, odom_pose: Pose2D) -> None:
+        """Correct ``map_from_odom`` by matching ``clean`` (taken at ``odom_pose``, odom frame)
+        to the field map. Run on the tick after the scan's, not in the scan's own: the work
+        of one scan is spread over two ticks (the correction is 0.1 s later, drift is tiny)."""
+        self._pending_match = None
+        step = self.matcher.step(clean.points(), self._to_map(odom_pose))
+        if step is not None:
+            self.map_from_odom = apply_step(
+                self.map_from_odom, odom_pose, step, self.matcher.config
+            )
+            self.map_corrections += 1
 
     def _odom_fresh(self, now: float) -> bool:
         """Odometry arrived within the supervisor's odometry timeout of ``now``."""
@@ -450,6 +458,10 @@ class Runtime:
         self._sense_us = {}
         self.ticks += 1
         statuses: list[GoalStatus] = []
+        if self._pending_match is not None and not stages["scan_us"]:
+            t = self.clock()
+            self._match(*self._pending_match)
+            stages["localise_us"] = (self.clock() - t) * 1e6
         t = self.clock()
         st = self.ekf.state(now)
         self.last_state = st

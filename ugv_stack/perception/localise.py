@@ -45,6 +45,7 @@ class LocaliseConfig:
     max_step_m: float = 0.05
     max_step_rad: float = 0.03
     max_range_m: float = 3.5
+    stride: int = 2  # every stride-th return is matched (180 of an LDS-01's 360 are plenty)
 
 
 @dataclass(frozen=True)
@@ -62,7 +63,12 @@ class MatchStep:
 
 
 class MapMatcher:
-    """The field's plants, stones and fence, indexed for :meth:`step`."""
+    """The field's plants, stones and fence, indexed for :meth:`step`.
+
+    The index is a raster (``CELL_M``) holding each cell's two nearest plant or stone centres,
+    so pairing a return costs a lookup and two distances instead of a k-d tree query."""
+
+    CELL_M = 0.05
 
     def __init__(self, field: FieldMap, config: LocaliseConfig | None = None) -> None:
         self.config = config or LocaliseConfig()
@@ -70,73 +76,93 @@ class MapMatcher:
         c, r = field.static_circles()
         self._centers = np.asarray(c, dtype=np.float64).reshape(-1, 2)
         self._radii = np.asarray(r, dtype=np.float64).reshape(-1)
-        self._tree = cKDTree(self._centers) if len(self._centers) else None
-        self._rmax = float(self._radii.max()) if len(self._radii) else 0.0
+        n = len(self._centers)
+        self._n = n
+        self._nx = max(int(math.ceil(self.width / self.CELL_M)), 1)
+        self._ny = max(int(math.ceil(self.height / self.CELL_M)), 1)
+        self._near = None
+        if n:
+            # Sentinel centre n: far away, radius 0 (never within the gate).
+            self._cx = np.append(self._centers[:, 0], 1e9)
+            self._cy = np.append(self._centers[:, 1], 1e9)
+            self._cr = np.append(self._radii, 0.0)
+            xs = (np.arange(self._nx) + 0.5) * self.CELL_M
+            ys = (np.arange(self._ny) + 0.5) * self.CELL_M
+            gx, gy = np.meshgrid(xs, ys, indexing="ij")
+            k = min(2, n)
+            _, idx = cKDTree(self._centers).query(np.column_stack([gx.ravel(), gy.ravel()]), k=k)
+            idx = np.asarray(idx).reshape(self._nx, self._ny, k)
+            self._near = idx if k == 2 else np.concatenate([idx, np.full_like(idx, n)], axis=2)
 
     def step(self, pts: np.ndarray, pose: Pose2D) -> MatchStep | None:
         """One step from ``pose`` (field frame) for returns ``pts`` (n, 2) [m] in the robot frame,
         or None when the match is not trustworthy (see the module docstring)."""
         cfg = self.config
-        if len(pts) == 0:
-            return None
-        r2 = np.einsum("ij,ij->i", pts, pts)
-        pts = pts[r2 <= cfg.max_range_m**2]
         if len(pts) < cfg.min_points:
             return None
+        pts = pts[:: cfg.stride]
         c, s = math.cos(pose.yaw), math.sin(pose.yaw)
-        rel = np.column_stack([c * pts[:, 0] - s * pts[:, 1], s * pts[:, 0] + c * pts[:, 1]])
-        world = rel + (pose.x, pose.y)
-        n = len(world)
-        res = np.full(n, np.inf)  # signed distance to the paired surface [m]
-        nx, ny = np.zeros(n), np.zeros(n)  # its outward normal
-        lm = np.full(n, -1, dtype=np.int64)  # landmark id: circle index, or -1..-4 fence side
-        if self._tree is not None:
-            d, i = self._tree.query(world, k=1, distance_upper_bound=self._rmax + cfg.gate_m)
-            ok = np.isfinite(d) & (d > 1e-9)
-            i = np.where(ok, i, 0)
-            e = d - self._radii[i]
-            ok &= np.abs(e) <= cfg.gate_m
-            res[ok] = e[ok]
-            diff = world[ok] - self._centers[i[ok]]
-            nx[ok], ny[ok] = diff[:, 0] / d[ok], diff[:, 1] / d[ok]
-            lm[ok] = i[ok]
-        big = len(self._centers)
-        for k, (e, gx, gy) in enumerate(
-            (
-                (world[:, 0], -1.0, 0.0),  # x = 0 side; residual measured into the field
-                (self.width - world[:, 0], 1.0, 0.0),
-                (world[:, 1], 0.0, -1.0),
-                (self.height - world[:, 1], 0.0, 1.0),
-            )
-        ):
-            # A return on the fence lies at distance e inside the field from that side: the
-            # residual of the point against the wall is -e along the outward normal (gx, gy).
-            better = (np.abs(e) <= cfg.gate_m) & (np.abs(e) < np.abs(res))
-            res[better] = -e[better]
-            nx[better], ny[better] = gx, gy
-            lm[better] = big + k
-        used = np.isfinite(res)
+        rx = c * pts[:, 0] - s * pts[:, 1]
+        ry = s * pts[:, 0] + c * pts[:, 1]
+        keep = rx * rx + ry * ry <= cfg.max_range_m**2
+        rx, ry = rx[keep], ry[keep]
+        wx, wy = rx + pose.x, ry + pose.y
+        n = len(wx)
+        if n < cfg.min_points:
+            return None
+        gate = cfg.gate_m
+        # Fence: the nearest side, residual along its outward normal.
+        sides = np.stack([-wx, wx - self.width, -wy, wy - self.height])  # (4, n)
+        side = np.argmin(np.abs(sides), axis=0)
+        res = sides[side, np.arange(n)]
+        nx = np.where(side == 0, -1.0, np.where(side == 1, 1.0, 0.0))
+        ny = np.where(side == 2, -1.0, np.where(side == 3, 1.0, 0.0))
+        lm = self._n + side
+        if self._near is not None:
+            i = np.clip((wx * (1.0 / self.CELL_M)).astype(np.intp), 0, self._nx - 1)
+            j = np.clip((wy * (1.0 / self.CELL_M)).astype(np.intp), 0, self._ny - 1)
+            cand = self._near[i, j]  # (n, 2)
+            dx = wx[:, None] - self._cx[cand]
+            dy = wy[:, None] - self._cy[cand]
+            d = np.sqrt(dx * dx + dy * dy)
+            e = d - self._cr[cand]
+            k = np.argmin(np.abs(e), axis=1)
+            rows = np.arange(n)
+            e, d, best = e[rows, k], d[rows, k], cand[rows, k]
+            circle = (np.abs(e) < np.abs(res)) & (d > 1e-9)
+            res = np.where(circle, e, res)
+            dd = np.where(circle, d, 1.0)
+            nx = np.where(circle, dx[rows, k] / dd, nx)
+            ny = np.where(circle, dy[rows, k] / dd, ny)
+            lm = np.where(circle, best, lm)
+        used = np.abs(res) <= gate
         m = int(np.count_nonzero(used))
-        landmarks = len(np.unique(lm[used])) if m else 0
-        if m < cfg.min_points or landmarks < cfg.min_landmarks:
+        if m < cfg.min_points:
+            return None
+        landmarks = int(np.count_nonzero(np.bincount(lm[used], minlength=self._n + 4)))
+        if landmarks < cfg.min_landmarks:
             return None
         e, ax, ay = res[used], nx[used], ny[used]
         # d(residual)/d(dx, dy, dyaw): the normal, and the normal . perp(point - robot).
-        ath = ax * -rel[used, 1] + ay * rel[used, 0]
-        J = np.column_stack([ax, ay, ath])
+        ath = ay * rx[used] - ax * ry[used]
         a = np.abs(e)
         w = np.where(a <= cfg.huber_m, 1.0, cfg.huber_m / np.maximum(a, 1e-12))
-        H = (J * w[:, None]).T @ J
-        g = (J * w[:, None]).T @ e
-        if not np.linalg.eigvalsh(H[:2, :2])[0] >= cfg.min_info:
+        wx_, wy_, wt = w * ax, w * ay, w * ath
+        h00, h01, h02 = float(wx_ @ ax), float(wx_ @ ay), float(wx_ @ ath)
+        h11, h12, h22 = float(wy_ @ ay), float(wy_ @ ath), float(wt @ ath)
+        g0, g1, g2 = float(wx_ @ e), float(wy_ @ e), float(wt @ e)
+        # Smallest eigenvalue of the (x, y) block, closed form.
+        half_tr, half_diff = 0.5 * (h00 + h11), 0.5 * (h00 - h11)
+        if not half_tr - math.sqrt(half_diff * half_diff + h01 * h01) >= cfg.min_info:
             return None
+        H = np.array([[h00, h01, h02], [h01, h11, h12], [h02, h12, h22 + 1e-9]])
         try:
-            delta = -np.linalg.solve(H + 1e-9 * np.eye(3), g)
+            delta = -np.linalg.solve(H, np.array([g0, g1, g2]))
         except np.linalg.LinAlgError:
             return None
         if not np.isfinite(delta).all():
             return None
-        rms = float(np.sqrt(np.mean(e * e)))
+        rms = math.sqrt(float(e @ e) / m)
         return MatchStep(float(delta[0]), float(delta[1]), float(delta[2]), m, landmarks, rms)
 
 

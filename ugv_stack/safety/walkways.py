@@ -11,6 +11,7 @@ the two predictions, so a walkway can only make it more careful.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 
 import numpy as np
@@ -29,57 +30,70 @@ class Walkways:
         min_cos: float = 0.7,
     ) -> None:
         self.snap_m, self.min_speed, self.min_cos = snap_m, min_speed, min_cos
-        self._legs = []  # per path: (start points (n,2), unit dirs (n,2), lengths (n,), cum (n+1,))
+        a, d, lens, start, path, cums = [], [], [], [], [], []
         for p in paths:
             poly = p.polyline()
             seg = np.diff(poly, axis=0)
-            lens = np.hypot(seg[:, 0], seg[:, 1])
-            keep = lens > 1e-9
+            n = np.hypot(seg[:, 0], seg[:, 1])
+            keep = n > 1e-9
             if not keep.any():
                 continue
-            a, seg, lens = poly[:-1][keep], seg[keep], lens[keep]
-            self._legs.append(
-                (a, seg / lens[:, None], lens, np.concatenate([[0.0], np.cumsum(lens)]))
-            )
+            seg, n = seg[keep], n[keep]
+            cum = np.concatenate([[0.0], np.cumsum(n)])
+            a.append(poly[:-1][keep])
+            d.append(seg / n[:, None])
+            lens.append(n)
+            start.append(cum[:-1])
+            path.append(np.full(len(n), len(cums)))
+            cums.append(cum)
+        # All legs of all walks, stacked: start points, unit directions, lengths, arc length at
+        # the start of the leg along its walk, and which walk.
+        self._a = np.vstack(a) if a else np.zeros((0, 2))
+        self._d = np.vstack(d) if d else np.zeros((0, 2))
+        self._len = np.concatenate(lens) if lens else np.zeros(0)
+        self._s0 = np.concatenate(start) if start else np.zeros(0)
+        self._path = np.concatenate(path).astype(np.intp) if path else np.zeros(0, np.intp)
+        self._cums = cums
+        self._first = np.concatenate([[0], np.cumsum([len(c) - 1 for c in cums])]).astype(np.intp)
 
     def __len__(self) -> int:
-        return len(self._legs)
+        return len(self._cums)
 
     def distance(self, pts: np.ndarray) -> np.ndarray:
         """Distance [m] from each of ``pts`` (n, 2) to the nearest walkway line (inf: none)."""
         pts = np.asarray(pts, dtype=np.float64).reshape(-1, 2)
-        best = np.full(len(pts), np.inf)
-        for a, d, lens, _cum in self._legs:
-            rel = pts[:, None, :] - a[None, :, :]  # (n, legs, 2)
-            s = np.clip(np.einsum("nlk,lk->nl", rel, d), 0.0, lens[None, :])
-            off = rel - s[..., None] * d[None, :, :]
-            best = np.minimum(best, np.hypot(off[..., 0], off[..., 1]).min(axis=1))
-        return best
+        if not len(self._len):
+            return np.full(len(pts), np.inf)
+        rel = pts[:, None, :] - self._a[None, :, :]  # (n, legs, 2)
+        s = np.clip(rel[..., 0] * self._d[:, 0] + rel[..., 1] * self._d[:, 1], 0.0, self._len)
+        ox = rel[..., 0] - s * self._d[:, 0]
+        oy = rel[..., 1] - s * self._d[:, 1]
+        return np.sqrt(ox * ox + oy * oy).min(axis=1)
 
     def follow(self, p: np.ndarray, v: np.ndarray, dt: np.ndarray) -> np.ndarray | None:
         """Positions (K, 2) [m] after ``dt`` (K,) [s] of a person at ``p`` [m] moving at ``v``
         [m/s] who walks the nearest matching walkway; None when none matches."""
-        speed = float(np.hypot(v[0], v[1]))
-        if speed < self.min_speed or not self._legs:
+        vx, vy = float(v[0]), float(v[1])
+        speed = math.hypot(vx, vy)
+        if speed < self.min_speed or not len(self._len):
             return None
-        u = np.asarray(v, dtype=np.float64) / speed
-        best = None
-        for k, (a, d, lens, _cum) in enumerate(self._legs):
-            rel = p - a
-            s = np.clip(np.einsum("ij,ij->i", rel, d), 0.0, lens)
-            foot = a + s[:, None] * d
-            dist = np.hypot(foot[:, 0] - p[0], foot[:, 1] - p[1])
-            ok = (dist <= self.snap_m) & (d @ u >= self.min_cos)
-            if not ok.any():
-                continue
-            j = int(np.argmin(np.where(ok, dist, np.inf)))
-            if best is None or dist[j] < best[0]:
-                best = (float(dist[j]), k, j, float(s[j]))
-        if best is None:
+        rx, ry = float(p[0]) - self._a[:, 0], float(p[1]) - self._a[:, 1]
+        s = np.clip(rx * self._d[:, 0] + ry * self._d[:, 1], 0.0, self._len)
+        ox, oy = rx - s * self._d[:, 0], ry - s * self._d[:, 1]
+        dist = np.where(
+            (ox * ox + oy * oy <= self.snap_m**2)
+            & ((self._d[:, 0] * vx + self._d[:, 1] * vy) >= self.min_cos * speed),
+            ox * ox + oy * oy,
+            np.inf,
+        )
+        j = int(np.argmin(dist))
+        if not math.isfinite(float(dist[j])):
             return None
-        _, k, j, s0 = best
-        a, d, lens, cum = self._legs[k]
-        total = cum[-1]
-        s = (cum[j] + s0 + speed * np.asarray(dt, dtype=np.float64)) % total
-        i = np.clip(np.searchsorted(cum, s, side="right") - 1, 0, len(lens) - 1)
-        return a[i] + (s - cum[i])[:, None] * d[i]
+        k = int(self._path[j])
+        cum = self._cums[k]
+        first = int(self._first[k])
+        pos = (float(self._s0[j]) + float(s[j]) + speed * np.asarray(dt, dtype=np.float64)) % cum[
+            -1
+        ]
+        i = np.clip(np.searchsorted(cum, pos, side="right") - 1, 0, len(cum) - 2) + first
+        return self._a[i] + (pos - self._s0[i])[:, None] * self._d[i]
