@@ -14,7 +14,8 @@ Stages (each small and testable alone):
    :func:`~ugv_stack.policy.observation.build_observation` and the ONNX policy give (v, w).
 4. shield — :class:`~ugv_stack.safety.supervisor.SafetySupervisor` returns the safe command.
    Before entering one of the people's walkways of the map (their walking lines, +/- 0.55 m)
-   the loop holds while a tracked person is within ``yield_radius_m``: it yields outside the
+   the loop holds while a tracked person near it is predicted to reach the crossing soon
+   (``yield_*``): it yields outside the
    walkway instead of being stopped inside it by the supervisor.
 5. act — the goal's state machine: active -> reached -> (spray ``spray_s``) -> sprayed, or
    failed with a reason (no path, time limit, goal inside a plant's clearance, no odometry).
@@ -110,6 +111,9 @@ class RuntimeConfig:
     walkway_cost: float = 3.0  # extra A* cost per walkway cell (cross them short)
     yield_radius_m: float = 3.5  # hold before entering a walkway with a person this close [m]
     yield_lookahead_m: float = 0.7  # how far ahead along the path a walkway entry counts [m]
+    yield_horizon_s: float = 6.0  # ... and only while a person is predicted to reach the
+    yield_cross_m: float = 2.0  # next this much of the path (the crossing) within the horizon
+    yield_clear_m: float = 1.0  # (closer than this) [s, m, m]; horizon 0 = radius rule only
     plan_inflation_m: float = 0.20  # global path keeps the robot centre this far from surfaces:
     # the supervisor refuses less than footprint 0.105 + clearance 0.05 m, so plan wider [m]
     recovery_after_s: float = 2.0  # stopped this long by an obstacle rule -> recovery [s]
@@ -373,8 +377,10 @@ class Runtime:
     def _in_walkway(self, x: float, y: float) -> bool:
         return bool(self.walkway[self.grid.cell(x, y)])
 
-    def _must_yield(self, pose: Pose2D, g: GoalProgress, tracks) -> bool:
-        """Hold outside a people's walkway while a tracked person is near (do not stop in it)."""
+    def _must_yield(self, pose: Pose2D, g: GoalProgress, tracks, now: float) -> bool:
+        """Hold outside a people's walkway (do not stop in it) while a tracked person is within
+        ``yield_radius_m`` and is predicted (straight on, or along the walkway) to come within
+        ``yield_clear_m`` of the path's next ``yield_cross_m`` within ``yield_horizon_s``."""
         if not tracks or self._in_walkway(pose.x, pose.y):
             return False
         r = self.cfg.yield_radius_m
@@ -382,11 +388,28 @@ class Runtime:
             return False
         ahead = g.path[g.progress : g.progress + 12]
         d = np.hypot(ahead[:, 0] - pose.x, ahead[:, 1] - pose.y)
-        return any(
+        entering = any(
             self._in_walkway(x, y)
             for (x, y), di in zip(ahead, d, strict=True)
             if di <= self.cfg.yield_lookahead_m
         )
+        if not entering:
+            return False
+        if self.cfg.yield_horizon_s <= 0:
+            return True  # the plain radius rule
+        pred = self.supervisor.predict_people(tracks, now, self.cfg.yield_horizon_s)
+        if pred is None:
+            return False
+        if pred.q is None:
+            return True  # a malformed track: assume the worst
+        cross = g.path[g.progress : g.progress + int(self.cfg.yield_cross_m / 0.1) + 1]
+        k = min(
+            int(round(self.cfg.yield_horizon_s / self.supervisor.config.step)) + 1, pred.q.shape[1]
+        )
+        q = pred.q[:, :k].reshape(-1, 2)  # every track's (and hypothesis's) predicted positions
+        dx = q[:, None, 0] - cross[None, :, 0]
+        dy = q[:, None, 1] - cross[None, :, 1]
+        return bool((dx * dx + dy * dy).min() < self.cfg.yield_clear_m**2)
 
     def _evade(
         self, pose: Pose2D, tracks, inputs: SafetyInputs, now: float, current: Decision
@@ -524,7 +547,7 @@ class Runtime:
             v, w = self._call_policy(obs)
             if abs(v) < self.cfg.v_deadband_mps:
                 v = 0.0
-            if self._must_yield(pose, g, tracks):
+            if self._must_yield(pose, g, tracks, now):
                 self.yields += 1
                 v, w = 0.0, 0.0
             rec = self._recovery_cmd(g, pose, now)
