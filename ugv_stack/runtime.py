@@ -425,7 +425,8 @@ class Runtime:
         if pred is None or pred.q is None:
             return None
         # Only people walking at the robot: their predicted centre comes this much closer.
-        d = np.hypot(pred.q[..., 0] - pose.x, pred.q[..., 1] - pose.y)  # (T, K)
+        k = min(int(round(h / sup.config.step)) + 1, pred.q.shape[1])
+        d = np.hypot(pred.q[:, :k, 0] - pose.x, pred.q[:, :k, 1] - pose.y)  # (T, K)
         if not np.any(d[:, 0] - d.min(axis=1) >= self.cfg.evade_approach_m):
             return None
         stand, _ = sup.gap_from(pred, 0.0, 0.0, pose, h)

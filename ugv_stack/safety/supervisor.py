@@ -117,6 +117,7 @@ _RANGES: dict[str, tuple[float, float]] = {
     "future_tolerance": (-1e-12, 1.0),
     "clock_jump": (0.0, 60.0),
 }
+PREDICTION_SPAN_S = 6.0  # people are predicted at least this far ahead, once per tick [s]
 MOVE_EPS = 1e-4  # |v| [m/s] and |w| [rad/s] below this are "not moving"
 SWEEP_DS = 0.02  # arc-length step for scan checks [m]
 SWEEP_DTH = 0.15  # heading step for scan checks [rad]
@@ -683,11 +684,16 @@ class SafetySupervisor:
         if not tracks:
             return None
         h = cfg.horizon if horizon is None else max(float(horizon), cfg.horizon)
-        # One tick asks several times (each rule, the runtime's evasion): the same tracks at
-        # the same time give the same prediction. The memo holds the tracks, so ids stay theirs.
-        key = (now, h, tuple(map(id, tracks)))
+        # One tick asks several times (each rule, the runtime's evasion and yielding): the same
+        # tracks at the same time give the same prediction, computed once over at least
+        # PREDICTION_SPAN_S (callers take the part they need). The memo holds the tracks, so
+        # ids stay theirs.
+        key = (now, tuple(map(id, tracks)))
         if self._pred_memo is not None and self._pred_memo[0] == key:
-            return self._pred_memo[2]
+            memo = self._pred_memo[2]
+            if memo.times[-1] >= h - 1e-9:
+                return memo
+        h = max(h, PREDICTION_SPAN_S)
         pred = self._predict(tracks, now, h)
         self._pred_memo = (key, tracks, pred)
         return pred
