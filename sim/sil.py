@@ -55,6 +55,8 @@ class MissionResult:
     ticks: int
     stage_us: dict[str, list[float]] = field(default_factory=dict)
     rule_ticks: dict[str, int] = field(default_factory=dict)
+    pose_error_m: np.ndarray = field(default_factory=lambda: np.zeros(0))  # per tick: runtime
+    # field-frame position estimate vs the true position [m]
 
 
 def _kind_outcome(kind: str) -> str:
@@ -88,6 +90,7 @@ class SilSession:
             self.runtime.handle(m)
         self.record_stages = record_stages
         self.traj: list[tuple[float, float]] = []
+        self.pose_err: list[float] = []
         self.people: list[np.ndarray] = []
         self.interventions: list[dict] = []
         self.contacts: list[dict] = []
@@ -167,6 +170,8 @@ class SilSession:
         self._goal_path += math.hypot(pose.x - self._last.x, pose.y - self._last.y)
         self._last = pose
         self.traj.append((pose.x, pose.y))
+        if out.pose is not None:
+            self.pose_err.append(math.hypot(out.pose.x - pose.x, out.pose.y - pose.y))
         ppl = np.asarray(truth["people"]).reshape(-1, 2)
         self.people.append(ppl)
         truth["moving"] = moving
@@ -221,6 +226,7 @@ class SilSession:
             self.ticks,
             self.stages,
             dict(self.runtime.supervisor.rule_ticks),
+            np.asarray(self.pose_err, dtype=np.float64),
         )
 
     def close(self) -> None:

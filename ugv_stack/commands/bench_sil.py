@@ -97,6 +97,14 @@ def category(outcome: str, final_error_m: float) -> str:
     return "other_failure"
 
 
+def _p95(values) -> float | None:
+    """95th percentile of the non-None ``values`` (None when there are none)."""
+    import numpy as np
+
+    v = [x for x in values if x is not None]
+    return round(float(np.percentile(v, 95)), 4) if v else None
+
+
 def _finite(x: float) -> float | None:
     return float(x) if math.isfinite(x) else None
 
@@ -150,6 +158,9 @@ def run_episode(
                 "rule_ticks": {k: v for k, v in res.rule_ticks.items() if v},
                 "min_person_dist_moving_m": _finite(res.min_person_dist_moving_m),
                 "min_person_dist_m": _finite(res.min_person_dist_m),
+                "pose_error_max_m": (
+                    round(float(res.pose_error_m.max()), 4) if len(res.pose_error_m) else None
+                ),
                 "ticks": res.ticks,
                 "wall_s": round(res.wall_s, 3),
             }
@@ -211,6 +222,7 @@ def summarise(records: list[dict]) -> dict:
         "interventions_total": sum(rules.values()),
         "tick_share_by_rule": {k: v / n_ticks for k, v in sorted(ticks.items()) if n_ticks},
         "min_person_dist_moving_m": min(dists) if dists else None,
+        "pose_error_max_p95_m": _p95([r.get("pose_error_max_m") for r in records]),
     }
 
 
@@ -285,6 +297,7 @@ def format_table(summary: dict) -> str:
         ("time limit", "time_limit_failures", "{}"),
         ("mean time to goal [s]", "mean_time_to_goal_s", "{:.1f}"),
         ("min person dist moving [m]", "min_person_dist_moving_m", "{:.2f}"),
+        ("pose error, p95 of episode max [m]", "pose_error_max_p95_m", "{:.3f}"),
         ("interventions", "interventions_total", "{}"),
     ]
     lines = [f"{'supervisor':<34}" + "".join(f"{c:>10}" for c in conds)]

@@ -204,5 +204,11 @@ def print_report(report: dict, out_dir: Path, as_json: bool) -> int:
         f"{report['person_contacts_while_moving']}; sim {report['sim_time_s']:.0f} s"
         + (f" in {report['wall_s']:.0f} s" if "wall_s" in report else "")
     )
+    pe = report.get("pose_error_m")
+    if pe:
+        print(
+            f"position estimate vs truth: mean {pe['mean']:.3f} m, p95 {pe['p95']:.3f} m, "
+            f"max {pe['max']:.3f} m"
+        )
     print(f"wrote {out_dir / 'report.json'} and {out_dir / 'trajectory.png'}")
     return 0

@@ -202,11 +202,25 @@ def mission_report(fm, res, *, supervisor: bool, mode: str, seed: int) -> dict:
         "interventions_by_rule": rules,
         "min_person_distance_moving_m": m(res.min_person_dist_moving_m),
         "min_person_distance_m": m(res.min_person_dist_m),
+        "pose_error_m": _error_stats(res.pose_error_m),
         "plant_contacts": len(plant),
         "person_contacts_while_moving": len(person_moving),
         "contacts": res.contacts,
         "sim_time_s": round(res.sim_time_s, 1),
         "wall_s": round(res.wall_s, 1),
+    }
+
+
+def _error_stats(err) -> dict | None:
+    """Mean, p95 and max of the runtime's position error against the simulator's truth [m]."""
+    import numpy as np
+
+    if err is None or not len(err):
+        return None
+    return {
+        "mean": round(float(np.mean(err)), 4),
+        "p95": round(float(np.percentile(err, 95)), 4),
+        "max": round(float(np.max(err)), 4),
     }
 
 
