@@ -176,7 +176,7 @@ def test_tracker_same_tracks_with_kd_tree_static_mask():
     centers, radii = fm.static_circles()
     circles = [(x, y, r) for (x, y), r in zip(centers, radii, strict=True)]
     a, b = PeopleTracker(fm), PeopleTracker(fm)
-    b._grid = None  # the k-d tree path
+    b._grid = b._raster = None  # the k-d tree path
     for k in range(40):
         t = k * SCAN_DT
         pose = Pose2D(3.0 + 0.005 * k, 2.0, 0.3 + 0.005 * k)
@@ -191,6 +191,32 @@ def test_tracker_same_tracks_with_kd_tree_static_mask():
         for x, y in zip(ta, tb, strict=True):
             assert np.array_equal(x.position, y.position) and np.array_equal(x.cov, y.cov)
     assert len(a.tracks()) >= 1
+
+
+@pytest.mark.parametrize("seed", [3, 17])
+def test_raster_static_mask_equals_the_exact_rule(seed):
+    """The raster decides what it can, the exact query the rest: the same mask as the k-d tree
+    for random points and range-dependent tolerances (stones of other radii included)."""
+    from ugv_stack.fieldgen import generate_field
+
+    rng = np.random.default_rng(seed)
+    for fm in (load_field("deploy/fields/demo_field.yaml"), generate_field(seed)):
+        a, b = PeopleTracker(fm), PeopleTracker(fm)
+        b._grid = b._raster = None
+        assert a._raster is not None
+        c, r = fm.static_circles()
+        for _ in range(20):
+            # Points near plant surfaces (the hard cases) and anywhere in the field.
+            k = rng.integers(len(c), size=300)
+            ang = rng.uniform(-np.pi, np.pi, 300)
+            rad = r[k] + rng.uniform(-0.05, 0.5, 300)
+            near = c[k] + rad[:, None] * np.column_stack([np.cos(ang), np.sin(ang)])
+            anywhere = rng.uniform([-0.5, -0.5], [fm.width + 0.5, fm.height + 0.5], (200, 2))
+            pts = np.vstack([near, anywhere])
+            origin = tuple(rng.uniform([0, 0], [fm.width, fm.height]))
+            got = a._static_mask(pts, origin)
+            assert np.array_equal(got, b._static_mask(pts, origin))
+            assert 0 < got.sum() < len(pts)
 
 
 def test_track_snapshots_do_not_alias_filter_state():

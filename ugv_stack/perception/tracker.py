@@ -279,6 +279,65 @@ class _NearestCentre:
         return d, idx
 
 
+class _StaticRaster:
+    """The field's plants and stones on a CELL_M raster, for deciding most returns of the static
+    mask with three lookups and no search.
+
+    Per cell, at its centre q: ``V`` the surface distance [m] of the nearest centre, ``E`` a lower
+    bound on every circle's surface distance, and ``S`` whether the nearest centre is the same
+    at every point of the cell (the second nearest is more than 2 ``slack`` farther; ``slack``,
+    half the cell diagonal, bounds |p - q|). For a point p in the cell and tolerance ``tol``:
+    ``S and V + slack <= tol`` means the nearest centre's rule holds at p, and ``E - slack > tol``
+    that it cannot; only points in neither case need the exact query, so the mask is unchanged.
+    Built once per field content (cached)."""
+
+    CELL_M = 0.025
+    K = 5  # nearest centres per cell for E; the rest are bounded by the K-th distance - rmax
+    _cache: dict = {}
+
+    def __init__(self, centers: np.ndarray, radii: np.ndarray, width: float, height: float):
+        h = self.CELL_M
+        self.nx, self.ny = max(int(math.ceil(width / h)), 1), max(int(math.ceil(height / h)), 1)
+        self.slack = h * math.sqrt(0.5)
+        xs = (np.arange(self.nx) + 0.5) * h
+        ys = (np.arange(self.ny) + 0.5) * h
+        gx, gy = np.meshgrid(xs, ys, indexing="ij")
+        k = min(self.K, len(centers))
+        d, i = cKDTree(centers).query(np.column_stack([gx.ravel(), gy.ravel()]), k=k)
+        d, i = d.reshape(-1, k), i.reshape(-1, k)
+        surf = d - radii[i]
+        self.V = surf[:, 0].reshape(self.nx, self.ny).astype(np.float32)
+        e = surf.min(axis=1)
+        if len(centers) > k:  # circles beyond the K nearest are at least d_K - rmax away
+            e = np.minimum(e, d[:, -1] - float(radii.max()))
+        self.E = e.reshape(self.nx, self.ny).astype(np.float32)
+        stable = d[:, 1] - d[:, 0] > 2 * self.slack if k >= 2 else np.ones(len(d), bool)
+        self.S = stable.reshape(self.nx, self.ny)
+
+    @classmethod
+    def for_field(cls, centers: np.ndarray, radii: np.ndarray, width: float, height: float):
+        key = (float(width), float(height), centers.tobytes(), radii.tobytes())
+        r = cls._cache.get(key)
+        if r is None:
+            if len(cls._cache) >= 8:
+                cls._cache.pop(next(iter(cls._cache)))
+            r = cls._cache[key] = cls(centers, radii, width, height)
+        return r
+
+    def classify(self, pts: np.ndarray, tol: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(surely on a mapped circle, undecided) for each point (n, 2) [m] of the field."""
+        inv = 1.0 / self.CELL_M
+        with np.errstate(invalid="ignore"):
+            fi, fj = pts[:, 0] * inv, pts[:, 1] * inv
+            inside = (fi >= 0) & (fi < self.nx) & (fj >= 0) & (fj < self.ny)
+        i = np.where(inside, fi, 0).astype(np.intp)
+        j = np.where(inside, fj, 0).astype(np.intp)
+        V, E, S = self.V[i, j], self.E[i, j], self.S[i, j]
+        sure = inside & S & (V + self.slack <= tol)
+        never = inside & (E - self.slack > tol)
+        return sure, ~(sure | never)
+
+
 class PeopleTracker:
     """Multi-object tracker for people-sized clusters; see the module docstring.
 
@@ -329,6 +388,7 @@ class PeopleTracker:
         self.resets = 0
         self._tree = None
         self._grid: _NearestCentre | None = None
+        self._raster: _StaticRaster | None = None
         if field is not None:
             centers, radii = field.static_circles()
             if len(centers):
@@ -339,6 +399,12 @@ class PeopleTracker:
                 base = self._rmax + static_tol
                 self._grid = _NearestCentre(
                     centers, base, base + STATIC_TOL_PER_M * MAX_RANGE_M + 1e-6
+                )
+                self._raster = _StaticRaster.for_field(
+                    np.asarray(centers, dtype=np.float64),
+                    np.asarray(radii, dtype=np.float64),
+                    field.width,
+                    field.height,
                 )
 
     # -- detection -------------------------------------------------------------------
@@ -365,14 +431,26 @@ class PeopleTracker:
         x, y = pts[:, 0], pts[:, 1]
         mask |= (x < tol) | (y < tol) | (x > w - tol) | (y > h - tol)
         if self._tree is not None:
-            bound = self._rmax + float(tol.max())
-            if self._grid is not None and self._grid.covers(bound):
-                mask |= self._grid.hits(pts, bound, self._radii, tol)
-            else:
-                d, i = self._tree.query(pts, k=1, distance_upper_bound=bound)
-                hit = np.isfinite(d)
-                mask[hit] |= d[hit] <= self._radii[i[hit]] + tol[hit]
+            ask = ~mask
+            if self._raster is not None:
+                sure, undecided = self._raster.classify(pts, tol)
+                mask |= sure
+                ask &= undecided
+            idx = np.flatnonzero(ask)
+            if len(idx):
+                mask[idx] |= self._exact_hits(pts[idx], tol[idx])
         return mask
+
+    def _exact_hits(self, pts: np.ndarray, tol: np.ndarray) -> np.ndarray:
+        """Nearest mapped centre within ``radius + tol`` of each point (the static-mask rule)."""
+        bound = self._rmax + float(tol.max())
+        if self._grid is not None and self._grid.covers(bound):
+            return self._grid.hits(pts, bound, self._radii, tol)
+        d, i = self._tree.query(pts, k=1, distance_upper_bound=bound)
+        hit = np.isfinite(d)
+        out = np.zeros(len(pts), dtype=bool)
+        out[hit] = d[hit] <= self._radii[i[hit]] + tol[hit]
+        return out
 
     def detect(self, clean: CleanScan, pose: Pose2D) -> np.ndarray:
         """Cluster centroids (m, 2) [m] in the odom/field frame (mapped obstacles removed)."""
