@@ -1,4 +1,4 @@
-"""``ugv/FarmNav-v0``: drive a TurtleBot3 Burger to a diseased plant's spray point.
+"""``ugv/FarmNav-v1``: drive a TurtleBot3 Burger to a diseased plant's spray point.
 
 ## Description
 A pybullet crop field (``sim.world.FarmWorld``): fence, crop rows, stones and, in ``dynamic``
@@ -48,12 +48,15 @@ Truncated on timeout after 2.5 * path_length / 0.22 m/s + 20 s. ``info["outcome"
 field per episode (``field_seeds`` restricts the generator seeds, so train and eval can be
 disjoint); ``lidar`` (LidarConfig); ``layout`` (ObservationLayout); ``reward`` (name);
 ``randomize`` (DomainRandomization or None); ``max_path_m`` (cap on the start-to-goal path
-length, for curricula); ``lookahead_m``; ``uneven_ground``; ``shield`` (apply the onboard
+length, for curricula); ``lookahead_m``; ``subgoal_clearance_m`` (the sub-goal stays in line of
+sight on the planning grid, as the runtime's; 0 = the plain lookahead point); ``uneven_ground``;
+``shield`` (apply the onboard
 safety supervisor to every action, as on the robot; adds the reward term ``shield``);
 ``shield_people`` (also give it the true people as tracks); ``render_mode`` "rgb_array" (a
 top-down picture) or "human" (pybullet GUI).
 
 ## Version History
+* v1: the sub-goal stays in line of sight (``subgoal_clearance_m``), as the runtime's does.
 * v0: first version.
 """
 
@@ -79,7 +82,7 @@ from ugv_stack.messages import Pose2D, Scan, Twist
 from ugv_stack.perception.ekf import EstimatedState
 from ugv_stack.perception.scan import clean_scan, scan_sectors
 from ugv_stack.perception.tracker import Track
-from ugv_stack.planning import Grid, build_grid
+from ugv_stack.planning import LOS_CLEARANCE_M, Grid, build_grid
 from ugv_stack.policy.observation import (
     PERSON_SLOT,
     ObservationLayout,
@@ -123,6 +126,7 @@ class FarmNavEnv(gym.Env):
         randomize: DomainRandomization | None = None,
         max_path_m: float | None = None,
         lookahead_m: float = 1.0,
+        subgoal_clearance_m: float = LOS_CLEARANCE_M,
         uneven_ground: bool = False,
         render_mode: str | None = None,
         shield: bool = False,
@@ -148,6 +152,7 @@ class FarmNavEnv(gym.Env):
         self.randomize = randomize
         self.max_path_m = max_path_m
         self.lookahead_m = float(lookahead_m)
+        self.subgoal_clearance_m = float(subgoal_clearance_m)
         self.uneven_ground = uneven_ground
         self.render_mode = render_mode
         self.action_space = gym.spaces.Box(-1.0, 1.0, (2,), np.float32)
@@ -326,7 +331,9 @@ class FarmNavEnv(gym.Env):
     def _observe(self, outcome: str | None, info: dict) -> tuple[np.ndarray, dict]:
         w, task = self.world, self.task
         pose = w.true_pose()
-        sub = self._tracker.subgoal(pose.x, pose.y, task.goal)
+        sub = self._tracker.subgoal(
+            pose.x, pose.y, task.goal, self._grid(self.field), self.subgoal_clearance_m
+        )
         dist, ang = goal_in_robot_frame(pose, sub)
         if self._sectors is None:
             self._sectors = self.sectors(self._scan)

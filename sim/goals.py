@@ -16,7 +16,7 @@ import numpy as np
 
 from ugv_stack.field import FieldMap
 from ugv_stack.messages import Pose2D
-from ugv_stack.planning import Grid, astar, path_length
+from ugv_stack.planning import Grid, astar, line_clear, path_length, visible_carrot
 
 SPRAY_CLEARANCE_M = 0.25  # spray point to the nearest plant surface, at least [m]
 START_CLEARANCE_M = 0.30  # start to the nearest surface, at least [m]
@@ -179,14 +179,32 @@ class PathTracker:
         self.index = k0 + j
         return float(self.total - self._cum[self.index] - t[j] * n[j] + dist[j])
 
-    def subgoal(self, x: float, y: float, goal: tuple[float, float]) -> tuple[float, float]:
+    def subgoal(
+        self,
+        x: float,
+        y: float,
+        goal: tuple[float, float],
+        grid: Grid | None = None,
+        min_clearance: float = 0.0,
+    ) -> tuple[float, float]:
         """The carrot ``lookahead_m`` along the path, or ``goal`` itself once within reach.
 
-        Same rule as :func:`ugv_stack.planning.lookahead_point` (nearest vertex in a 40-vertex
-        window, never going back, then ``lookahead_m`` along the path), vectorised.
+        Same rule as the runtime's: :func:`ugv_stack.planning.lookahead_point` (nearest vertex in
+        a 40-vertex window, never going back, then ``lookahead_m`` along the path), vectorised;
+        with a ``grid`` and ``min_clearance`` > 0, the goal only when the straight line to it is
+        clear and otherwise :func:`ugv_stack.planning.visible_carrot`.
         """
-        if math.hypot(goal[0] - x, goal[1] - y) <= self.lookahead_m:
+        los = grid is not None and min_clearance > 0.0
+        if math.hypot(goal[0] - x, goal[1] - y) <= self.lookahead_m and (
+            not los or line_clear(grid, (x, y), goal, min_clearance)
+        ):
             return (float(goal[0]), float(goal[1]))
+        p = self._lookahead(x, y)
+        if los:
+            p = visible_carrot(self.path, (x, y), p, self._carrot_index, grid, min_clearance)
+        return (float(p[0]), float(p[1]))
+
+    def _lookahead(self, x: float, y: float) -> np.ndarray:
         k0 = self._carrot_index
         win = self.path[k0 : k0 + 40]
         k = k0 + int(np.argmin(np.hypot(win[:, 0] - x, win[:, 1] - y)))
@@ -194,8 +212,7 @@ class PathTracker:
         target = self._cum[k] + self.lookahead_m
         i = int(np.searchsorted(self._cum, target, side="left"))
         if i >= len(self._cum):
-            return (float(self.path[-1, 0]), float(self.path[-1, 1]))
+            return self.path[-1].copy()
         m = i - 1
         u = (target - self._cum[m]) / max(self._len[m], 1e-12)
-        p = self.path[m] + self._seg[m] * u
-        return (float(p[0]), float(p[1]))
+        return self.path[m] + self._seg[m] * u

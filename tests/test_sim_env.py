@@ -1,4 +1,4 @@
-"""``ugv/FarmNav-v0``: Gymnasium contract, promised info keys, determinism, observation path."""
+"""``ugv/FarmNav-v1``: Gymnasium contract, promised info keys, determinism, observation path."""
 
 import math
 

@@ -21,6 +21,8 @@ from ugv_stack.field import FieldMap
 
 RESOLUTION_M = 0.1  # grid cell size [m]
 INFLATION_M = 0.15  # robot radius 0.105 m + margin [m]
+LOS_CLEARANCE_M = 0.16  # a sub-goal's straight line keeps the robot centre this far from
+# plants and stones (footprint 0.105 m + the supervisor's plant clearance 0.05 m) [m]
 
 
 @dataclass

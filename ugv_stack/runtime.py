@@ -46,6 +46,7 @@ from ugv_stack.perception.localise import LocaliseConfig, MapMatcher, apply_step
 from ugv_stack.perception.scan import CleanScan, Sectors, clean_scan, scan_sectors
 from ugv_stack.perception.tracker import PeopleTracker
 from ugv_stack.planning import (
+    LOS_CLEARANCE_M,
     Grid,
     astar,
     build_grid,
@@ -95,7 +96,8 @@ class RuntimeConfig:
     # (tighter than the 0.20 m spray radius: odometry drifts by several centimetres)
     spray_s: float = 1.0  # standstill while spraying [s]
     lookahead_m: float = 1.0  # sub-goal distance along the global path [m]
-    carrot_clearance_m: float = 0.16  # the straight line to the sub-goal keeps the robot centre
+    carrot_clearance_m: float = LOS_CLEARANCE_M  # the straight line to the sub-goal keeps the
+    # robot centre
     # this far from plants (footprint 0.105 + the supervisor's 0.05 m), else a nearer path
     # vertex is the sub-goal; 0 = always the lookahead point (or the goal once within reach) [m]
     replan_m: float = 0.6  # replan when this far from the path [m]
