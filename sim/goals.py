@@ -16,7 +16,7 @@ import numpy as np
 
 from ugv_stack.field import FieldMap
 from ugv_stack.messages import Pose2D
-from ugv_stack.planning import Grid, astar, line_clear, path_length, visible_carrot
+from ugv_stack.planning import Grid, astar, path_length, subgoal_in_sight
 
 SPRAY_CLEARANCE_M = 0.25  # spray point to the nearest plant surface, at least [m]
 START_CLEARANCE_M = 0.30  # start to the nearest surface, at least [m]
@@ -194,14 +194,20 @@ class PathTracker:
         with a ``grid`` and ``min_clearance`` > 0, the goal only when the straight line to it is
         clear and otherwise :func:`ugv_stack.planning.visible_carrot`.
         """
-        los = grid is not None and min_clearance > 0.0
         if math.hypot(goal[0] - x, goal[1] - y) <= self.lookahead_m and (
-            not los or line_clear(grid, (x, y), goal, min_clearance)
+            grid is None or min_clearance <= 0.0
         ):
-            return (float(goal[0]), float(goal[1]))
-        p = self._lookahead(x, y)
-        if los:
-            p = visible_carrot(self.path, (x, y), p, self._carrot_index, grid, min_clearance)
+            return (float(goal[0]), float(goal[1]))  # the common case, without the lookahead
+        p = subgoal_in_sight(
+            self.path,
+            (x, y),
+            goal,
+            self._lookahead(x, y),
+            self._carrot_index,
+            grid,
+            min_clearance,
+            self.lookahead_m,
+        )
         return (float(p[0]), float(p[1]))
 
     def _lookahead(self, x: float, y: float) -> np.ndarray:

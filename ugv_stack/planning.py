@@ -384,3 +384,26 @@ def visible_carrot(
         if line_clear(grid, p, path[k], min_clearance):
             return path[k].copy()
     return carrot
+
+
+def subgoal_in_sight(
+    path: np.ndarray,
+    position: tuple[float, float],
+    goal: tuple[float, float],
+    carrot: np.ndarray,
+    progress: int,
+    grid: Grid | None,
+    min_clearance: float,
+    reach_m: float,
+) -> np.ndarray:
+    """The sub-goal rule of the runtime and the simulator alike: ``goal`` once within
+    ``reach_m`` [m] and in line of sight, else ``carrot`` (the lookahead point) if in sight, else
+    the farthest path vertex that is (:func:`visible_carrot`). Without a grid or with
+    ``min_clearance`` 0: the goal once within reach, else the carrot."""
+    los = grid is not None and min_clearance > 0.0
+    near = math.hypot(goal[0] - position[0], goal[1] - position[1]) <= reach_m
+    if near and (not los or line_clear(grid, position, goal, min_clearance)):
+        return np.array([float(goal[0]), float(goal[1])])
+    if los:
+        return visible_carrot(path, position, carrot, progress, grid, min_clearance)
+    return np.asarray(carrot, dtype=np.float64)

@@ -50,10 +50,9 @@ from ugv_stack.planning import (
     Grid,
     astar,
     build_grid,
-    line_clear,
     lookahead_point,
     path_length,
-    visible_carrot,
+    subgoal_in_sight,
 )
 from ugv_stack.policy.observation import (
     DEFAULT_LAYOUT,
@@ -96,10 +95,9 @@ class RuntimeConfig:
     # (tighter than the 0.20 m spray radius: odometry drifts by several centimetres)
     spray_s: float = 1.0  # standstill while spraying [s]
     lookahead_m: float = 1.0  # sub-goal distance along the global path [m]
-    carrot_clearance_m: float = LOS_CLEARANCE_M  # the straight line to the sub-goal keeps the
-    # robot centre
-    # this far from plants (footprint 0.105 + the supervisor's 0.05 m), else a nearer path
-    # vertex is the sub-goal; 0 = always the lookahead point (or the goal once within reach) [m]
+    carrot_clearance_m: float = LOS_CLEARANCE_M  # the line to the sub-goal keeps the robot
+    # centre this far from plants (footprint 0.105 + the supervisor's 0.05 m), else a nearer
+    # path vertex is the sub-goal; 0 = the lookahead point (or the goal once within reach) [m]
     replan_m: float = 0.6  # replan when this far from the path [m]
     time_limit_slack_s: float = 30.0  # goal time limit = 3 * path / v_max + slack [s]
     scan_yaw_offset: float = 0.0  # base_scan yaw in base_footprint [rad]
@@ -527,14 +525,16 @@ class Runtime:
             carrot, g.progress = lookahead_point(
                 g.path, (pose.x, pose.y), self.cfg.lookahead_m, g.progress
             )
-            here, clr = (pose.x, pose.y), self.cfg.carrot_clearance_m
-            goal_xy = (g.goal.x, g.goal.y)
-            if math.hypot(goal_xy[0] - pose.x, goal_xy[1] - pose.y) <= self.cfg.lookahead_m and (
-                clr <= 0 or line_clear(self.grid, here, goal_xy, clr)
-            ):
-                carrot = np.array(goal_xy)
-            elif clr > 0:
-                carrot = visible_carrot(g.path, here, carrot, g.progress, self.grid, clr)
+            carrot = subgoal_in_sight(
+                g.path,
+                (pose.x, pose.y),
+                (g.goal.x, g.goal.y),
+                carrot,
+                g.progress,
+                self.grid,
+                self.cfg.carrot_clearance_m,
+                self.cfg.lookahead_m,
+            )
             subgoal = (float(carrot[0]), float(carrot[1]))
             gd, ga = goal_in_robot_frame(pose, subgoal)
             people = None
