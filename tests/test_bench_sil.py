@@ -53,6 +53,10 @@ def test_json_keys_and_counts(both):
             assert c["mean_final_error_m"] <= bench_sil.SUCCESS_RADIUS_M
     off = res["conditions"]["off"]
     assert off["interventions_total"] == 0 and off["tick_share_by_rule"] == {}
+    # The runtime's position estimate stays on the truth (scan-to-map localisation on).
+    assert res["localise"] is True
+    for c in res["conditions"].values():
+        assert 0.0 <= c["pose_error_max_p95_m"] < 0.05
 
 
 def test_comparison_matches_conditions(both):

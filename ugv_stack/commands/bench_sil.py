@@ -47,6 +47,11 @@ def register(sub: argparse._SubParsersAction) -> None:
         action="store_true",
         help="no evasion: the supervisor's person rule only stops (runtime and supervisor)",
     )
+    p.add_argument(
+        "--no-localise",
+        action="store_true",
+        help="no scan-to-map localisation: the runtime's pose is odometry and IMU only",
+    )
     p.add_argument("--json", action="store_true", help="print the summary as one JSON object")
     p.add_argument("--out", default=None, help="write OUT/sil.json and OUT/sil.png")
     p.set_defaults(func=_run)
@@ -110,7 +115,13 @@ def _finite(x: float) -> float | None:
 
 
 def run_episode(
-    index: int, seed: int, mode: str, policy, conditions: tuple[str, ...], evade: bool = True
+    index: int,
+    seed: int,
+    mode: str,
+    policy,
+    conditions: tuple[str, ...],
+    evade: bool = True,
+    localise: bool = True,
 ) -> list:
     """One episode per condition, on the same field, task and world seed; one record each."""
     from sim.sil import run_mission
@@ -129,7 +140,7 @@ def run_episode(
             seed=world_seed,
             mode=mode,
             supervisor=cond == "on",
-            config=RuntimeConfig(evade=evade),
+            config=RuntimeConfig(evade=evade, localise=localise),
             stop_on_contact=True,
         )
         g = res.goals[0]
@@ -177,8 +188,8 @@ def _init_worker(kind: str, model: str | None) -> None:
 
 
 def _worker(job: tuple) -> list:
-    index, seed, mode, conditions, evade = job
-    return run_episode(index, seed, mode, _POLICY, conditions, evade)
+    index, seed, mode, conditions, evade, localise = job
+    return run_episode(index, seed, mode, _POLICY, conditions, evade, localise)
 
 
 # -- summaries ---------------------------------------------------------------------------------
@@ -345,6 +356,7 @@ def run_bench(
     supervisor: str = "both",
     progress: bool = True,
     evade: bool = True,
+    localise: bool = True,
 ) -> tuple[dict, list[dict]]:
     """Run the benchmark; returns (summary, per-episode records)."""
     if episodes <= 0:
@@ -355,7 +367,7 @@ def run_bench(
         raise UserError("--model: not used with --policy heuristic; give one or the other")
     pol = make_policy(policy, model)  # fail fast on a bad model, before starting workers
     conditions = CONDITIONS[supervisor]
-    jobs = [(i, seed, mode, conditions, evade) for i in range(episodes)]
+    jobs = [(i, seed, mode, conditions, evade, localise) for i in range(episodes)]
     records: list[dict] = []
     bar = None
     if progress:
@@ -375,8 +387,8 @@ def run_bench(
 
     try:
         if workers == 1 or episodes == 1:
-            for i, s, m, c, e in jobs:
-                done(run_episode(i, s, m, pol, c, e))
+            for i, s, m, c, e, lo in jobs:
+                done(run_episode(i, s, m, pol, c, e, lo))
         else:
             import multiprocessing as mp
 
@@ -398,6 +410,7 @@ def run_bench(
         "workers": workers,
         "success_radius_m": SUCCESS_RADIUS_M,
         "evade": evade,
+        "localise": localise,
         "conditions": {c: summarise(rs) for c, rs in by_cond.items()},
     }
     if len(conditions) == 2:
@@ -416,6 +429,7 @@ def _run(a: argparse.Namespace) -> int:
         supervisor=a.supervisor,
         progress=not a.json,
         evade=not a.no_evade,
+        localise=not a.no_localise,
     )
     if a.out:
         out = Path(a.out)
