@@ -4,7 +4,9 @@
 fixed rate (every tick, whether or not the policy produced a new command). Every rule below
 returns an :class:`~ugv_stack.safety.types.Action`; the most restrictive one wins (smallest
 velocity scale, then the more severe action type), and the command is scaled by it with its
-curvature kept. Not a certified safety system: it is only as good as its inputs and its model.
+curvature kept; when the watchdogs or the person rule stop the robot, the other rules are not
+evaluated (nothing can be stricter than a stop). Not a certified safety system: it is only as
+good as its inputs and its model.
 
 Rules (names in :class:`~ugv_stack.safety.types.Rule`):
 
@@ -367,6 +369,11 @@ class SafetySupervisor:
             return out
         st = inp.state
         v, w = float(cmd.v), float(cmd.w)
+        # People first: when they stop the robot, nothing the other rules say can change the
+        # command (a stop is the strictest action), so the scan and crop sweeps are skipped.
+        people = self._people_rule(v, w, st.pose, inp.people, now)
+        if any(a.scale <= 0.0 for a in people):
+            return people
         clean = inp.clean
         sectors = inp.sectors if inp.sectors is not None else scan_sectors(clean)
         scan_age = max(now - self._scan_stamp(inp), 0.0)
@@ -375,8 +382,7 @@ class SafetySupervisor:
         moved = arc_poses((0.0, 0.0, 0.0), float(st.v), float(st.w), np.array([scan_age]))[0]
         acts = self._scan_rules(v, w, clean, sectors, scan_age, moved, now, st.pose)
         acts += self._crop_rule(v, w, st.pose)
-        acts += self._people_rule(v, w, st.pose, inp.people, now)
-        return acts
+        return acts + people
 
     @staticmethod
     def _scan_stamp(inp: SafetyInputs) -> float:
