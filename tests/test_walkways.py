@@ -56,6 +56,10 @@ def test_distance_to_the_walkways():
     w = Walkways([LOOP])
     d = w.distance(np.array([[3.0, 0.6], [3.0, 1.0], [4.0, 3.0]]))
     assert d == pytest.approx([0.0, 0.4, 2.4])
+    # Someone who stands at one spot (all waypoints the same) is a walkway of one point.
+    still = Walkways([PersonPath(((2.0, 2.0), (2.0, 2.0)), 0.8, loop=False)])
+    assert still.distance(np.array([[2.0, 2.5], [5.0, 6.0]])) == pytest.approx([0.5, 5.0])
+    assert still.follow(np.array([2.0, 2.0]), np.array([0.8, 0.0]), np.array([1.0])) is None
 
 
 def test_supervisor_stops_for_a_walker_who_turns_at_the_robot():

@@ -38,6 +38,12 @@ class Grid:
         j = min(max(int(y / self.resolution), 0), self.free.shape[1] - 1)
         return i, j
 
+    def cells(self, x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`cell` for arrays of x, y [m]: (i, j) index arrays."""
+        i = np.clip((np.asarray(x) / self.resolution).astype(np.intp), 0, self.free.shape[0] - 1)
+        j = np.clip((np.asarray(y) / self.resolution).astype(np.intp), 0, self.free.shape[1] - 1)
+        return i, j
+
     def center(self, i: int, j: int) -> tuple[float, float]:
         return ((i + 0.5) * self.resolution, (j + 0.5) * self.resolution)
 

@@ -167,15 +167,8 @@ def walkway_mask(fm: FieldMap, grid: Grid, half_width: float) -> np.ndarray:
     xs = (np.arange(nx) + 0.5) * grid.resolution
     ys = (np.arange(ny) + 0.5) * grid.resolution
     gx, gy = np.meshgrid(xs, ys, indexing="ij")
-    pts = np.column_stack([gx.ravel(), gy.ravel()])
-    mask = np.zeros(len(pts), bool)
-    for person in fm.people:
-        poly = person.polyline()
-        for a, b in zip(poly[:-1], poly[1:], strict=True):
-            ab = b - a
-            t = np.clip(((pts - a) @ ab) / max(float(ab @ ab), 1e-12), 0.0, 1.0)
-            mask |= np.linalg.norm(pts - (a + t[:, None] * ab), axis=1) < half_width
-    return mask.reshape(nx, ny)
+    d = Walkways(fm.people).distance(np.column_stack([gx.ravel(), gy.ravel()]))
+    return (d < half_width).reshape(nx, ny)
 
 
 class Runtime:
@@ -403,9 +396,7 @@ class Runtime:
         if pred.q is None:
             return True  # a malformed track: assume the worst
         cross = g.path[g.progress : g.progress + int(self.cfg.yield_cross_m / 0.1) + 1]
-        k = min(
-            int(round(self.cfg.yield_horizon_s / self.supervisor.config.step)) + 1, pred.q.shape[1]
-        )
+        k = self.supervisor.steps(pred, self.cfg.yield_horizon_s)
         q = pred.q[:, :k].reshape(-1, 2)  # every track's (and hypothesis's) predicted positions
         dx = q[:, None, 0] - cross[None, :, 0]
         dy = q[:, None, 1] - cross[None, :, 1]
@@ -425,7 +416,7 @@ class Runtime:
         if pred is None or pred.q is None:
             return None
         # Only people walking at the robot: their predicted centre comes this much closer.
-        k = min(int(round(h / sup.config.step)) + 1, pred.q.shape[1])
+        k = sup.steps(pred, h)
         d = np.hypot(pred.q[:, :k, 0] - pose.x, pred.q[:, :k, 1] - pose.y)  # (T, K)
         if not np.any(d[:, 0] - d.min(axis=1) >= self.cfg.evade_approach_m):
             return None
@@ -442,10 +433,7 @@ class Runtime:
         # the evasion ends, minus a penalty for running into mapped plants, stones or the fence.
         times = np.linspace(h / 6, h, 6)
         xy = arc_points((pose.x, pose.y, pose.yaw), EVADE_CANDIDATES, times)  # (M, 6, 2)
-        res = self.grid.resolution
-        nx, ny = self.grid.clearance.shape
-        ci = np.clip((xy[..., 0] / res).astype(np.intp), 0, nx - 1)
-        cj = np.clip((xy[..., 1] / res).astype(np.intp), 0, ny - 1)
+        ci, cj = self.grid.cells(xy[..., 0], xy[..., 1])
         blocked = self.grid.clearance[ci, cj].min(axis=1) < self.cfg.carrot_clearance_m
         score = gaps - 10.0 * blocked
         if self._walkways is not None:

@@ -743,11 +743,15 @@ class SafetySupervisor:
                 reach = np.concatenate([reach, reach[[i for i, _ in extra]]])
         return PeoplePrediction(tracks, t, q, reach, None)
 
+    def steps(self, pred: PeoplePrediction, horizon: float) -> int:
+        """How many of ``pred``'s times lie within ``horizon`` [s] (from 0, in ``step``)."""
+        return min(int(round(horizon / self.config.step)) + 1, len(pred.times))
+
     def _track_gaps(self, pred, cmds, pose: Pose2D, horizon: float | None) -> np.ndarray:
         """(M, T) smallest predicted gap [m] to each track over ``horizon`` [s] (default: the
         configured one) for each command of ``cmds`` (M, 2); NaN counts as -inf."""
         h = self.config.horizon if horizon is None else float(horizon)
-        k = min(int(round(h / self.config.step)) + 1, len(pred.times))
+        k = self.steps(pred, h)
         xy = arc_points((pose.x, pose.y, pose.yaw), cmds, pred.times[:k])  # (M, K, 2)
         q = pred.q[:, :k]  # (T, K, 2)
         dist = np.hypot(xy[:, None, :, 0] - q[None, ..., 0], xy[:, None, :, 1] - q[None, ..., 1])

@@ -30,13 +30,14 @@ class Walkways:
         min_cos: float = 0.7,
     ) -> None:
         self.snap_m, self.min_speed, self.min_cos = snap_m, min_speed, min_cos
-        a, d, lens, start, path, cums = [], [], [], [], [], []
+        a, d, lens, start, path, cums, still = [], [], [], [], [], [], []
         for p in paths:
             poly = p.polyline()
             seg = np.diff(poly, axis=0)
             n = np.hypot(seg[:, 0], seg[:, 1])
             keep = n > 1e-9
             if not keep.any():
+                still.append(poly[0])  # someone standing at one spot: a walkway of one point
                 continue
             seg, n = seg[keep], n[keep]
             cum = np.concatenate([[0.0], np.cumsum(n)])
@@ -54,6 +55,7 @@ class Walkways:
         self._s0 = np.concatenate(start) if start else np.zeros(0)
         self._path = np.concatenate(path).astype(np.intp) if path else np.zeros(0, np.intp)
         self._cums = cums
+        self._still = np.array(still, dtype=np.float64).reshape(-1, 2)
         self._first = np.concatenate([[0], np.cumsum([len(c) - 1 for c in cums])]).astype(np.intp)
 
     def __len__(self) -> int:
@@ -62,13 +64,17 @@ class Walkways:
     def distance(self, pts: np.ndarray) -> np.ndarray:
         """Distance [m] from each of ``pts`` (n, 2) to the nearest walkway line (inf: none)."""
         pts = np.asarray(pts, dtype=np.float64).reshape(-1, 2)
-        if not len(self._len):
-            return np.full(len(pts), np.inf)
-        rel = pts[:, None, :] - self._a[None, :, :]  # (n, legs, 2)
-        s = np.clip(rel[..., 0] * self._d[:, 0] + rel[..., 1] * self._d[:, 1], 0.0, self._len)
-        ox = rel[..., 0] - s * self._d[:, 0]
-        oy = rel[..., 1] - s * self._d[:, 1]
-        return np.sqrt(ox * ox + oy * oy).min(axis=1)
+        best = np.full(len(pts), np.inf)
+        if len(self._len):
+            rel = pts[:, None, :] - self._a[None, :, :]  # (n, legs, 2)
+            s = np.clip(rel[..., 0] * self._d[:, 0] + rel[..., 1] * self._d[:, 1], 0.0, self._len)
+            ox = rel[..., 0] - s * self._d[:, 0]
+            oy = rel[..., 1] - s * self._d[:, 1]
+            best = np.sqrt(ox * ox + oy * oy).min(axis=1)
+        if len(self._still):
+            rel = pts[:, None, :] - self._still[None, :, :]
+            best = np.minimum(best, np.hypot(rel[..., 0], rel[..., 1]).min(axis=1))
+        return best
 
     def follow(self, p: np.ndarray, v: np.ndarray, dt: np.ndarray) -> np.ndarray | None:
         """Positions (K, 2) [m] after ``dt`` (K,) [s] of a person at ``p`` [m] moving at ``v``
