@@ -2,7 +2,8 @@
 
 The spray point lies on the perpendicular to the plant's row line, on one side, at the offset
 (plant radius + 0.25 m up to + 0.55 m) that is clearest of every surface; it must be at least
-``SPRAY_CLEARANCE_M`` from every plant surface and on a free cell of the planning grid.
+``SPRAY_CLEARANCE_M`` from every plant and stone surface (and the fence) and on a free cell of
+the planning grid.
 The start is a random free pose (clearance >= ``START_CLEARANCE_M``, random yaw) with an A*
 path to the spray point; all randomness comes from the generator passed in.
 """
@@ -54,7 +55,7 @@ def spray_point(
         q = p + n * off
         if not fm.inside(q[0], q[1], START_CLEARANCE_M):
             break
-        if fm.plant_clearance(q[0], q[1]) < SPRAY_CLEARANCE_M:
+        if fm.clearance(q[0], q[1]) < SPRAY_CLEARANCE_M:  # plants, stones and the fence
             continue
         i, j = grid.cell(q[0], q[1])
         if not grid.free[i, j]:

@@ -83,7 +83,7 @@ def test_files_and_paired_episodes(both):
     for i in range(EPISODES):
         on, off = (r for r in recs if r["episode"] == i)
         assert (on["condition"], off["condition"]) == ("on", "off")
-        for k in ("episode_seed", "field_seed", "world_seed", "shortest_path_m"):
+        for k in ("episode_seed", "field_seed", "world_seed", "shortest_path_m", "start_walkway_m"):
             assert on[k] == off[k]
         assert on["field_seed"] in EVAL_FIELD_SEEDS and on["field_seed"] not in TRAIN_FIELD_SEEDS
         for r in (on, off):
@@ -98,6 +98,35 @@ def test_episode_setup_is_deterministic_and_varies():
     c = bench_sil.episode_setup(1, 5)
     assert a[2:] == b[2:] and a[1].goal == b[1].goal and a[1].start == b[1].start
     assert (a[2], a[3]) != (c[2], c[3])
+
+
+def test_early_walk_ins_count_only_contacts_soon_after_a_start_on_a_walkway():
+    base = {
+        "category": "success",
+        "outcome": "sprayed",
+        "sprayed": True,
+        "time_s": 30.0,
+        "final_error_m": 0.1,
+        "person_contacts_moving": 0,
+        "person_contacts": 0,
+        "plant_contacts": 0,
+        "interventions": {},
+        "rule_ticks": {},
+        "ticks": 300,
+        "min_person_dist_moving_m": None,
+    }
+    walk_in = {**base, "category": "person_contact", "outcome": "person_contact", "time_s": 4.0}
+    recs = [
+        {**walk_in, "start_walkway_m": 0.0},  # on the line itself: counts
+        {**walk_in, "start_walkway_m": 0.3},  # counts
+        {**walk_in, "start_walkway_m": 0.3, "time_s": bench_sil.EARLY_S + 1},  # too late
+        {**walk_in, "start_walkway_m": bench_sil.ON_LINE_M},  # started clear of the line
+        {**base, "start_walkway_m": 0.1},  # on a line, no contact
+        {**walk_in, "start_walkway_m": None},  # a field without people paths
+    ]
+    s = bench_sil.summarise(recs)
+    assert s["starts_on_walkway"] == 4
+    assert s["early_walk_ins_from_walkway_starts"] == 2
 
 
 def test_category_rules():

@@ -7,7 +7,7 @@ import sys
 import numpy as np
 import pytest
 
-from sim.goals import SPRAY_CLEARANCE_M, START_CLEARANCE_M, sample_task
+from sim.goals import SPRAY_CLEARANCE_M, START_CLEARANCE_M, sample_task, spray_point
 from sim.people import Walkers
 from ugv_stack.errors import FieldMapError
 from ugv_stack.field import DEMO_FIELD, load_field
@@ -94,7 +94,7 @@ def test_tasks_have_clear_spray_points_and_starts():
         for _ in range(15):
             task = sample_task(fm, grid, rng)
             g = task.goal
-            assert fm.plant_clearance(*g) >= SPRAY_CLEARANCE_M - 1e-9
+            assert fm.clearance(*g) >= SPRAY_CLEARANCE_M - 1e-9  # plants, stones, fence
             assert fm.clearance(task.start.x, task.start.y) >= START_CLEARANCE_M
             # the spray point is beside its plant, on the perpendicular to the row line
             p = fm.plants[task.plant_index]
@@ -110,6 +110,24 @@ def test_tasks_have_clear_spray_points_and_starts():
         fm.crop_rows.clear()
         fm.__post_init__()
         sample_task(fm, build_grid(fm), rng)
+
+
+def test_spray_points_keep_clear_of_stones_so_the_runtime_accepts_them():
+    # SIL episode 145 of seed 0: plant 51's spray point lay 0.15 m from a stone, inside the
+    # runtime's goal clearance (footprint 0.105 + 0.05 m), so the goal failed "in_clearance".
+    from ugv_stack.safety.supervisor import SafetySupervisor
+
+    sup = SafetySupervisor()
+    need = sup.footprint.bounding_radius + sup.config.plant_clearance
+    fm = generate_field(1_000_416_831)
+    grid = build_grid(fm)
+    centres, radii = fm.static_circles()
+    points = [spray_point(fm, grid, k, side) for k in range(len(fm.plants)) for side in (1, -1)]
+    points = [p for p in points if p is not None]
+    assert len(points) > len(fm.plants)
+    for x, y in points:
+        d = np.hypot(centres[:, 0] - x, centres[:, 1] - y) - radii
+        assert d.min() >= max(SPRAY_CLEARANCE_M, need) - 1e-9, (x, y)
 
 
 def test_max_path_limits_the_task_length():

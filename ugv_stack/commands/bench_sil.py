@@ -21,6 +21,9 @@ from pathlib import Path
 from ugv_stack.errors import UserError
 
 SUCCESS_RADIUS_M = 0.20  # true final distance to the spray point for a success [m]
+ON_LINE_M = 0.455  # a start this close to a walking line has the robot in people's way: person
+# radius 0.25 + footprint 0.105 + 0.1 [m] ...
+EARLY_S = 10.0  # ... and a person contact within this of such a start is an "early walk-in" [s]
 CATEGORIES = (
     "success",
     "sprayed_off_target",
@@ -130,6 +133,7 @@ def run_episode(
 
     fm, task, field_seed, world_seed = episode_setup(seed, index)
     goal = Goal(f"ep{index}", task.goal[0], task.goal[1], crop_id=task.crop_id)
+    start_line = _start_line_m(fm, task.start)
     records = []
     for cond in conditions:
         res = run_mission(
@@ -159,6 +163,7 @@ def run_episode(
                 "time_s": round(g.time_s, 2),
                 "path_m": round(g.path_m, 3),
                 "shortest_path_m": round(task.path_length_m, 3),
+                "start_walkway_m": start_line,
                 "person_contacts_moving": kinds[("person", True)],
                 "person_contacts": kinds[("person", True)] + kinds[("person", False)],
                 "plant_contacts": kinds[("plant", True)] + kinds[("plant", False)],
@@ -177,6 +182,20 @@ def run_episode(
             }
         )
     return records
+
+
+def _below(x: float | None, limit: float) -> bool:
+    return x is not None and x < limit
+
+
+def _start_line_m(fm, start) -> float | None:
+    """Distance [m] from the start to the nearest of the map's walking lines (None: none)."""
+    import numpy as np
+
+    from ugv_stack.safety.walkways import Walkways
+
+    d = float(Walkways(fm.people).distance(np.array([[start.x, start.y]]))[0])
+    return round(d, 3) if math.isfinite(d) else None
 
 
 _POLICY = None
@@ -212,6 +231,8 @@ def summarise(records: list[dict]) -> dict:
     dists = [
         r["min_person_dist_moving_m"] for r in records if r["min_person_dist_moving_m"] is not None
     ]
+    on_line = [r for r in records if _below(r.get("start_walkway_m"), ON_LINE_M)]
+    early = [r for r in on_line if r["category"] == "person_contact" and r["time_s"] <= EARLY_S]
     return {
         "episodes": n,
         "success": cats["success"],
@@ -222,6 +243,8 @@ def summarise(records: list[dict]) -> dict:
         "person_contact_while_moving": pm,
         "person_contact_while_moving_rate": pm / n,
         "person_contact_total": sum(r["person_contacts"] > 0 for r in records),
+        "starts_on_walkway": len(on_line),
+        "early_walk_ins_from_walkway_starts": len(early),
         "plant_contact": pc,
         "plant_contact_rate": pc / n,
         "collision": cats["collision"],
@@ -303,6 +326,8 @@ def format_table(summary: dict) -> str:
         ("sprayed (runtime says)", "sprayed_rate", "{:.1%}"),
         ("person contact while moving", "person_contact_while_moving", "{}"),
         ("person contact (any)", "person_contact_total", "{}"),
+        ("  of them early, start on a walkway", "early_walk_ins_from_walkway_starts", "{}"),
+        ("starts on a walkway", "starts_on_walkway", "{}"),
         ("plant contact", "plant_contact", "{}"),
         ("collision", "collision", "{}"),
         ("time limit", "time_limit_failures", "{}"),
