@@ -19,6 +19,7 @@ from collections import Counter
 from pathlib import Path
 
 from ugv_stack.errors import UserError
+from ugv_stack.stats import wilson_interval
 
 SUCCESS_RADIUS_M = 0.20  # true final distance to the spray point for a success [m]
 ON_LINE_M = 0.455  # a start this close to a walking line has the robot in people's way: person
@@ -237,6 +238,7 @@ def summarise(records: list[dict]) -> dict:
         "episodes": n,
         "success": cats["success"],
         "success_rate": cats["success"] / n,
+        "success_ci95": [round(x, 4) for x in wilson_interval(cats["success"], n)],
         "sprayed_rate": sum(r["sprayed"] for r in records) / n,
         "outcomes": {c: cats[c] for c in CATEGORIES},
         "outcome_rates": {c: cats[c] / n for c in CATEGORIES},
@@ -323,6 +325,7 @@ def format_table(summary: dict) -> str:
     rows = [
         ("episodes", "episodes", "{}"),
         ("success (sprayed, err <= 0.2 m)", "success_rate", "{:.1%}"),
+        ("  95 % interval (Wilson)", "success_ci95", "{0[0]:.1%}-{0[1]:.1%}"),
         ("sprayed (runtime says)", "sprayed_rate", "{:.1%}"),
         ("person contact while moving", "person_contact_while_moving", "{}"),
         ("person contact (any)", "person_contact_total", "{}"),

@@ -18,6 +18,7 @@ import numpy as np
 from ugv_stack.errors import UserError
 from ugv_stack.policy.card import check_layout, runtime_layout
 from ugv_stack.policy.splits import EVAL_EPISODE_SEED_OFFSET, EVAL_FIELD_SEEDS
+from ugv_stack.stats import wilson_interval
 
 OUTCOMES = ("success", "collision", "crop_contact", "person_contact", "timeout")
 
@@ -147,6 +148,7 @@ def summarise(records: list[dict], spec: EvalSpec | None = None) -> dict:
     res = {
         "episodes": n,
         "success_rate": rate["success"],
+        "success_ci95": [round(x, 4) for x in wilson_interval(len(succ), n)],
         "collision_rate": rate["collision"],
         "crop_contact_rate": rate["crop_contact"],
         "person_contact_rate": rate["person_contact"],
@@ -179,6 +181,11 @@ def format_table(res: dict) -> str:
         f"model {res.get('model')}  mode {res.get('mode')}  field {res.get('field')}",
         f"{'episodes':<22}{res['episodes']}",
         f"{'success':<22}{f(res['success_rate'], True)}",
+    ]
+    if res.get("success_ci95"):
+        lo, hi = res["success_ci95"]
+        lines.append(f"{'  95 % interval':<22}{lo:.1%}-{hi:.1%} (Wilson)")
+    lines += [
         f"{'collision':<22}{f(res['collision_rate'], True)}",
         f"{'crop contact':<22}{f(res['crop_contact_rate'], True)}",
         f"{'person contact':<22}{f(res['person_contact_rate'], True)}",
