@@ -331,13 +331,11 @@ class Runtime:
         if st is None or not self._odom_fresh(now):
             return [GoalStatus(goal.goal_id, "failed", now, "no_odometry")]
         pose = self._to_map(st.pose)
-        path = self._plan(pose, goal)
+        path = self.goal_path(pose, goal)
         if path is None:
             return [GoalStatus(goal.goal_id, "failed", now, "no_path")]
-        if np.hypot(*(path[-1] - [goal.x, goal.y])) > self.cfg.goal_tolerance_m:
-            path = np.vstack([path, [goal.x, goal.y]])
         length = path_length(path)
-        limit = 3.0 * length / self.layout.v_max + self.cfg.time_limit_slack_s
+        limit = self.time_limit_s(length)
         self.goal = GoalProgress(goal, path, length, now, now + limit, last_xy=(pose.x, pose.y))
         # The supervisor's hold timers are kept: a new goal does not end a protective stop.
         return [GoalStatus(goal.goal_id, "active", now)]
@@ -361,6 +359,22 @@ class Runtime:
             g.recovery = None
             return None
         return (0.0, max(-1.2, min(1.2, 2.0 * ang)))
+
+    def goal_path(self, pose: Pose2D, goal: Goal) -> np.ndarray | None:
+        """The global path (n, 2) [m, field frame] from ``pose`` that ends at ``goal``, as
+        :meth:`set_goal` plans it; None when there is none."""
+        path = self._plan(pose, goal)
+        if (
+            path is not None
+            and np.hypot(*(path[-1] - [goal.x, goal.y])) > self.cfg.goal_tolerance_m
+        ):
+            path = np.vstack([path, [goal.x, goal.y]])
+        return path
+
+    def time_limit_s(self, path_length_m: float) -> float:
+        """A goal's time limit [s] for a global path of ``path_length_m`` [m]: three times the
+        time at top speed plus ``time_limit_slack_s``."""
+        return 3.0 * path_length_m / self.layout.v_max + self.cfg.time_limit_slack_s
 
     def _plan(self, pose: Pose2D, goal: Goal) -> np.ndarray | None:
         return astar(

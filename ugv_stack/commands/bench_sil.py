@@ -56,6 +56,12 @@ def register(sub: argparse._SubParsersAction) -> None:
         action="store_true",
         help="no scan-to-map localisation: the runtime's pose is odometry and IMU only",
     )
+    p.add_argument(
+        "--oracle",
+        action="store_true",
+        help="also check each episode with an omniscient space-time search (sim.oracle): "
+        "could any robot at 0.22 m/s, keeping 0.5 m from people while moving, have succeeded?",
+    )
     p.add_argument("--json", action="store_true", help="print the summary as one JSON object")
     p.add_argument("--out", default=None, help="write OUT/sil.json and OUT/sil.png")
     p.set_defaults(func=_run)
@@ -126,8 +132,10 @@ def run_episode(
     conditions: tuple[str, ...],
     evade: bool = True,
     localise: bool = True,
+    oracle: bool = False,
 ) -> list:
-    """One episode per condition, on the same field, task and world seed; one record each."""
+    """One episode per condition, on the same field, task and world seed; one record each
+    (with ``oracle``, each also says whether any robot could have succeeded)."""
     from sim.sil import run_mission
     from ugv_stack.messages import Goal
     from ugv_stack.runtime import RuntimeConfig
@@ -135,6 +143,7 @@ def run_episode(
     fm, task, field_seed, world_seed = episode_setup(seed, index)
     goal = Goal(f"ep{index}", task.goal[0], task.goal[1], crop_id=task.crop_id)
     start_line = _start_line_m(fm, task.start)
+    feasible = _oracle(fm, task, world_seed, mode, policy) if oracle else None
     records = []
     for cond in conditions:
         res = run_mission(
@@ -165,6 +174,7 @@ def run_episode(
                 "path_m": round(g.path_m, 3),
                 "shortest_path_m": round(task.path_length_m, 3),
                 "start_walkway_m": start_line,
+                "oracle_feasible": feasible,
                 "person_contacts_moving": kinds[("person", True)],
                 "person_contacts": kinds[("person", True)] + kinds[("person", False)],
                 "plant_contacts": kinds[("plant", True)] + kinds[("plant", False)],
@@ -183,6 +193,32 @@ def run_episode(
             }
         )
     return records
+
+
+def _oracle(fm, task, world_seed: int, mode: str, policy) -> bool:
+    """:func:`sim.oracle.reachable` on this episode: the walkers as the SIL world draws them
+    for ``world_seed``, from the goal's start (after the SIL warm-up) for the runtime's time
+    limit on the path it plans."""
+    from sim.oracle import reachable
+    from sim.sil import WARMUP_S
+    from ugv_stack.bridge.sim import SimRobot
+    from ugv_stack.messages import Goal
+    from ugv_stack.planning import path_length
+    from ugv_stack.runtime import Runtime
+
+    robot = SimRobot(fm, seed=world_seed, mode=mode)
+    try:
+        robot.reset(task.start)
+        walkers = robot.world.walkers
+    finally:
+        robot.world.close()
+    rt = Runtime(policy, fm)
+    path = rt.goal_path(task.start, Goal("oracle", task.goal[0], task.goal[1]))
+    length = path_length(path) if path is not None else task.path_length_m
+    res = reachable(
+        fm, (task.start.x, task.start.y), task.goal, walkers, rt.time_limit_s(length), WARMUP_S
+    )
+    return res.feasible
 
 
 def _below(x: float | None, limit: float) -> bool:
@@ -208,8 +244,8 @@ def _init_worker(kind: str, model: str | None) -> None:
 
 
 def _worker(job: tuple) -> list:
-    index, seed, mode, conditions, evade, localise = job
-    return run_episode(index, seed, mode, _POLICY, conditions, evade, localise)
+    index, seed, mode, conditions, evade, localise, oracle = job
+    return run_episode(index, seed, mode, _POLICY, conditions, evade, localise, oracle)
 
 
 # -- summaries ---------------------------------------------------------------------------------
@@ -247,6 +283,7 @@ def summarise(records: list[dict]) -> dict:
         "person_contact_total": sum(r["person_contacts"] > 0 for r in records),
         "starts_on_walkway": len(on_line),
         "early_walk_ins_from_walkway_starts": len(early),
+        **_oracle_summary(records),
         "plant_contact": pc,
         "plant_contact_rate": pc / n,
         "collision": cats["collision"],
@@ -259,6 +296,23 @@ def summarise(records: list[dict]) -> dict:
         "tick_share_by_rule": {k: v / n_ticks for k, v in sorted(ticks.items()) if n_ticks},
         "min_person_dist_moving_m": min(dists) if dists else None,
         "pose_error_max_p95_m": _p95([r.get("pose_error_max_m") for r in records]),
+    }
+
+
+def _oracle_summary(records: list[dict]) -> dict:
+    """Feasible episodes (by the oracle) and the success rate among them; {} without it."""
+    judged = [r for r in records if r.get("oracle_feasible") is not None]
+    if not judged:
+        return {}
+    ok = [r for r in judged if r["oracle_feasible"]]
+    won = sum(r["category"] == "success" for r in ok)
+    return {
+        "oracle_feasible": len(ok),
+        "oracle_infeasible": len(judged) - len(ok),
+        "success_rate_of_feasible": won / len(ok) if ok else None,
+        "successes_the_oracle_calls_infeasible": sum(
+            r["category"] == "success" for r in judged if not r["oracle_feasible"]
+        ),
     }
 
 
@@ -344,6 +398,15 @@ def format_table(summary: dict) -> str:
         vals = [summary["conditions"][c][key] for c in conds]
         cells = ["-" if v is None else fmt.format(v) for v in vals]
         lines.append(f"{label:<34}" + "".join(f"{c:>10}" for c in cells))
+    if all("oracle_feasible" in summary["conditions"][c] for c in conds):
+        for label, key, fmt in (
+            ("oracle: feasible episodes", "oracle_feasible", "{}"),
+            ("success among feasible", "success_rate_of_feasible", "{:.1%}"),
+            ("successes called infeasible", "successes_the_oracle_calls_infeasible", "{}"),
+        ):
+            vals = [summary["conditions"][c][key] for c in conds]
+            cells = ["-" if v is None else fmt.format(v) for v in vals]
+            lines.append(f"{label:<34}" + "".join(f"{c:>10}" for c in cells))
     for c in conds:
         other = summary["conditions"][c]["other_failures"]
         if other:
@@ -385,6 +448,7 @@ def run_bench(
     progress: bool = True,
     evade: bool = True,
     localise: bool = True,
+    oracle: bool = False,
 ) -> tuple[dict, list[dict]]:
     """Run the benchmark; returns (summary, per-episode records)."""
     if episodes <= 0:
@@ -395,7 +459,7 @@ def run_bench(
         raise UserError("--model: not used with --policy heuristic; give one or the other")
     pol = make_policy(policy, model)  # fail fast on a bad model, before starting workers
     conditions = CONDITIONS[supervisor]
-    jobs = [(i, seed, mode, conditions, evade, localise) for i in range(episodes)]
+    jobs = [(i, seed, mode, conditions, evade, localise, oracle) for i in range(episodes)]
     records: list[dict] = []
     bar = None
     if progress:
@@ -415,8 +479,8 @@ def run_bench(
 
     try:
         if workers == 1 or episodes == 1:
-            for i, s, m, c, e, lo in jobs:
-                done(run_episode(i, s, m, pol, c, e, lo))
+            for i, s, m, c, e, lo, o in jobs:
+                done(run_episode(i, s, m, pol, c, e, lo, o))
         else:
             import multiprocessing as mp
 
@@ -458,6 +522,7 @@ def _run(a: argparse.Namespace) -> int:
         progress=not a.json,
         evade=not a.no_evade,
         localise=not a.no_localise,
+        oracle=a.oracle,
     )
     if a.out:
         out = Path(a.out)
