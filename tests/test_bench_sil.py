@@ -159,9 +159,39 @@ def test_workers_reproduce_the_inline_run(both):
         (["--workers", "0"], "--workers"),
         (["--model", "/nonexistent/model.onnx"], "model file not found"),
         (["--policy", "heuristic", "--model", "x.onnx"], "--model"),
+        (["--only", "3,x"], "--only"),
+        (["--only", "-1"], "--only"),
     ],
 )
 def test_bad_input_is_one_line_error(args, msg, capsys):
     assert main(["bench", "sil", *args]) == 2
     err = capsys.readouterr().err.strip()
     assert msg in err and len(err.splitlines()) == 1
+
+
+def test_oracle_judges_an_episode_the_robot_did_as_feasible():
+    from ugv_stack.policy.heuristic import HeadingPolicy
+
+    (rec,) = bench_sil.run_episode(1, 0, "dynamic", HeadingPolicy(), ("on",), oracle=True)
+    assert isinstance(rec["oracle_feasible"], bool)
+    if rec["category"] == "success":  # the oracle bounds what any robot can do
+        assert rec["oracle_feasible"] and rec["oracle_time_s"] <= rec["time_s"] + 0.5
+    s = bench_sil.summarise([rec])
+    assert s["oracle_feasible"] + s["oracle_infeasible"] == 1
+    assert s["successes_the_oracle_calls_infeasible"] == 0
+
+
+def test_only_reruns_chosen_episodes_and_draws_them(tmp_path, capsys):
+    rc = main(
+        ["bench", "sil", "--policy", "heuristic", "--only", "1", "--supervisor", "on"]
+        + ["--workers", "1", "--json", "--out", str(tmp_path)]
+    )
+    assert rc == 0
+    res = json.loads(capsys.readouterr().out)
+    assert res["episodes"] == 1
+    (rec,) = json.loads((tmp_path / "sil.json").read_text())["records"]
+    assert rec["episode"] == 1 and rec["episode_seed"] == bench_sil.episode_seed(0, 1)
+    pic = tmp_path / "episode_1_on"
+    assert (pic / "trajectory.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    report = json.loads((pic / "report.json").read_text())
+    assert len(report["goals"]) == 1

@@ -62,6 +62,13 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="also check each episode with an omniscient space-time search (sim.oracle): "
         "could any robot at 0.22 m/s, keeping 0.5 m from people while moving, have succeeded?",
     )
+    p.add_argument(
+        "--only",
+        default=None,
+        metavar="I,J,...",
+        help="run just these episodes of the seed (e.g. the failures of a full run); with "
+        "--out, each one's report.json and trajectory.png go to OUT/episode_<i>_<condition>/",
+    )
     p.add_argument("--json", action="store_true", help="print the summary as one JSON object")
     p.add_argument("--out", default=None, help="write OUT/sil.json and OUT/sil.png")
     p.set_defaults(func=_run)
@@ -133,9 +140,12 @@ def run_episode(
     evade: bool = True,
     localise: bool = True,
     oracle: bool = False,
+    picture_dir: str | None = None,
 ) -> list:
     """One episode per condition, on the same field, task and world seed; one record each
-    (with ``oracle``, each also says whether any robot could have succeeded)."""
+    (with ``oracle``, each also says whether any robot could have succeeded; with
+    ``picture_dir``, each condition's ``report.json`` and ``trajectory.png`` go to
+    ``picture_dir/episode_<index>_<condition>/``)."""
     from sim.sil import run_mission
     from ugv_stack.messages import Goal
     from ugv_stack.runtime import RuntimeConfig
@@ -143,7 +153,7 @@ def run_episode(
     fm, task, field_seed, world_seed = episode_setup(seed, index)
     goal = Goal(f"ep{index}", task.goal[0], task.goal[1], crop_id=task.crop_id)
     start_line = _start_line_m(fm, task.start)
-    feasible = _oracle(fm, task, world_seed, mode, policy) if oracle else None
+    feasible, oracle_s = _oracle(fm, task, world_seed, mode, policy) if oracle else (None, None)
     records = []
     for cond in conditions:
         res = run_mission(
@@ -157,6 +167,18 @@ def run_episode(
             config=RuntimeConfig(evade=evade, localise=localise),
             stop_on_contact=True,
         )
+        if picture_dir is not None:
+            from ugv_stack.commands.onboard import write_report
+
+            write_report(
+                Path(picture_dir) / f"episode_{index}_{cond}",
+                fm,
+                res,
+                supervisor=cond == "on",
+                mode=mode,
+                seed=world_seed,
+                goals=[(goal.x, goal.y, goal.crop_id)],
+            )
         g = res.goals[0]
         kinds = Counter((c["kind"], bool(c["moving"])) for c in res.contacts)
         records.append(
@@ -175,6 +197,7 @@ def run_episode(
                 "shortest_path_m": round(task.path_length_m, 3),
                 "start_walkway_m": start_line,
                 "oracle_feasible": feasible,
+                "oracle_time_s": oracle_s,
                 "person_contacts_moving": kinds[("person", True)],
                 "person_contacts": kinds[("person", True)] + kinds[("person", False)],
                 "plant_contacts": kinds[("plant", True)] + kinds[("plant", False)],
@@ -195,10 +218,10 @@ def run_episode(
     return records
 
 
-def _oracle(fm, task, world_seed: int, mode: str, policy) -> bool:
+def _oracle(fm, task, world_seed: int, mode: str, policy) -> tuple[bool, float | None]:
     """:func:`sim.oracle.reachable` on this episode: the walkers as the SIL world draws them
     for ``world_seed``, from the goal's start (after the SIL warm-up) for the runtime's time
-    limit on the path it plans."""
+    limit on the path it plans. Returns (feasible, earliest arrival [s] or None)."""
     from sim.oracle import reachable
     from sim.sil import WARMUP_S
     from ugv_stack.bridge.sim import SimRobot
@@ -218,7 +241,7 @@ def _oracle(fm, task, world_seed: int, mode: str, policy) -> bool:
     res = reachable(
         fm, (task.start.x, task.start.y), task.goal, walkers, rt.time_limit_s(length), WARMUP_S
     )
-    return res.feasible
+    return res.feasible, res.time_s
 
 
 def _below(x: float | None, limit: float) -> bool:
@@ -244,8 +267,8 @@ def _init_worker(kind: str, model: str | None) -> None:
 
 
 def _worker(job: tuple) -> list:
-    index, seed, mode, conditions, evade, localise, oracle = job
-    return run_episode(index, seed, mode, _POLICY, conditions, evade, localise, oracle)
+    index, seed, mode, conditions, evade, localise, oracle, pictures = job
+    return run_episode(index, seed, mode, _POLICY, conditions, evade, localise, oracle, pictures)
 
 
 # -- summaries ---------------------------------------------------------------------------------
@@ -449,8 +472,15 @@ def run_bench(
     evade: bool = True,
     localise: bool = True,
     oracle: bool = False,
+    only: list[int] | None = None,
+    picture_dir: str | None = None,
 ) -> tuple[dict, list[dict]]:
-    """Run the benchmark; returns (summary, per-episode records)."""
+    """Run the benchmark; returns (summary, per-episode records). ``only``: just these
+    episode indices of the run (``episodes`` is then their count)."""
+    if only is not None:
+        if not only or any(i < 0 for i in only):
+            raise UserError(f"--only: episode indices must be >= 0, got {only}")
+        episodes = len(only)
     if episodes <= 0:
         raise UserError(f"--episodes: must be > 0, got {episodes}")
     if workers <= 0:
@@ -459,7 +489,8 @@ def run_bench(
         raise UserError("--model: not used with --policy heuristic; give one or the other")
     pol = make_policy(policy, model)  # fail fast on a bad model, before starting workers
     conditions = CONDITIONS[supervisor]
-    jobs = [(i, seed, mode, conditions, evade, localise, oracle) for i in range(episodes)]
+    indices = list(only) if only is not None else list(range(episodes))
+    jobs = [(i, seed, mode, conditions, evade, localise, oracle, picture_dir) for i in indices]
     records: list[dict] = []
     bar = None
     if progress:
@@ -479,8 +510,8 @@ def run_bench(
 
     try:
         if workers == 1 or episodes == 1:
-            for i, s, m, c, e, lo, o in jobs:
-                done(run_episode(i, s, m, pol, c, e, lo, o))
+            for job in jobs:
+                done(_run_inline(job, pol))
         else:
             import multiprocessing as mp
 
@@ -510,6 +541,20 @@ def run_bench(
     return summary, records
 
 
+def _run_inline(job: tuple, pol) -> list:
+    index, seed, mode, conditions, evade, localise, oracle, pictures = job
+    return run_episode(index, seed, mode, pol, conditions, evade, localise, oracle, pictures)
+
+
+def _parse_only(text: str | None) -> list[int] | None:
+    if text is None:
+        return None
+    try:
+        return [int(x) for x in text.split(",") if x.strip()]
+    except ValueError:
+        raise UserError(f"--only: expected comma-separated episode indices, got {text!r}") from None
+
+
 def _run(a: argparse.Namespace) -> int:
     summary, records = run_bench(
         policy=a.policy,
@@ -523,6 +568,8 @@ def _run(a: argparse.Namespace) -> int:
         evade=not a.no_evade,
         localise=not a.no_localise,
         oracle=a.oracle,
+        only=_parse_only(a.only),
+        picture_dir=a.out if a.only is not None and a.out else None,
     )
     if a.out:
         out = Path(a.out)
