@@ -442,7 +442,10 @@ class Runtime:
             keep, _ = sup.gap_from(pred, current.twist.v, current.twist.w, pose, h)
             if keep >= below:
                 return None
-        gaps = sup.gaps_from(pred, EVADE_CANDIDATES, pose, h)
+        # Every tried candidate is asked about again (person_allows, the supervisor's rules)
+        # over both horizons: answer those questions for all candidates at once.
+        gaps = sup.gaps_from(pred, EVADE_CANDIDATES, pose, h, remember=True)
+        sup.gaps_from(pred, EVADE_CANDIDATES, pose, None, remember=True)
         # Rank: predicted gap, plus distance from the map's walkways (people walk them) where
         # the evasion ends, minus a penalty for running into mapped plants, stones or the fence.
         times = np.linspace(h / 6, h, 6)

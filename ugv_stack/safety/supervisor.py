@@ -783,16 +783,29 @@ class SafetySupervisor:
         return out
 
     def gaps_from(
-        self, pred, cmds: np.ndarray, pose: Pose2D, horizon: float | None = None
+        self,
+        pred,
+        cmds: np.ndarray,
+        pose: Pose2D,
+        horizon: float | None = None,
+        remember: bool = False,
     ) -> np.ndarray:
         """:meth:`gap_from` for many commands at once: ``cmds`` (M, 2) of (v [m/s],
-        w [rad/s]) -> (M,) smallest predicted gaps [m]."""
+        w [rad/s]) -> (M,) smallest predicted gaps [m]. With ``remember``, each command's
+        answer is also kept for :meth:`gap_from` (the same numbers: one vectorised sum)."""
         cmds = np.asarray(cmds, dtype=np.float64).reshape(-1, 2)
         if pred is None:
             return np.full(len(cmds), math.inf)
         if pred.malformed is not None:
             return np.full(len(cmds), -math.inf)
-        return self._track_gaps(pred, cmds, pose, horizon).min(axis=1)
+        gaps = self._track_gaps(pred, cmds, pose, horizon)  # (M, T)
+        if remember:
+            if pred is not self._gap_pred or len(self._gap_memo) + len(cmds) > 256:
+                self._gap_pred, self._gap_memo = pred, {}
+            best = np.argmin(gaps, axis=1)
+            for (v, w), j, g in zip(cmds.tolist(), best.tolist(), gaps, strict=True):
+                self._gap_memo[(v, w, pose, horizon)] = (float(g[j]), pred.tracks[j])
+        return gaps.min(axis=1)
 
     def person_gap(
         self, v: float, w: float, pose: Pose2D, people, now: float, horizon: float | None = None
