@@ -161,6 +161,7 @@ def test_workers_reproduce_the_inline_run(both):
         (["--policy", "heuristic", "--model", "x.onnx"], "--model"),
         (["--only", "3,x"], "--only"),
         (["--only", "-1"], "--only"),
+        (["--only", ","], "no episode indices"),
     ],
 )
 def test_bad_input_is_one_line_error(args, msg, capsys):

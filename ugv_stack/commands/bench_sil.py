@@ -478,7 +478,9 @@ def run_bench(
     """Run the benchmark; returns (summary, per-episode records). ``only``: just these
     episode indices of the run (``episodes`` is then their count)."""
     if only is not None:
-        if not only or any(i < 0 for i in only):
+        if not only:
+            raise UserError("--only: no episode indices given (e.g. --only 3,17)")
+        if any(i < 0 for i in only):
             raise UserError(f"--only: episode indices must be >= 0, got {only}")
         episodes = len(only)
     if episodes <= 0:
