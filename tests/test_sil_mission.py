@@ -33,15 +33,13 @@ STONE = field_from_dict(
 )
 
 
+def _static(fm, goals, start, **kw):
+    """The heuristic policy's mission on ``fm`` without people (seed 0)."""
+    return run_mission(fm, goals, HeadingPolicy(), start=start, seed=0, mode="static", **kw)
+
+
 def test_static_goal_straight_ahead_is_sprayed():
-    res = run_mission(
-        ARENA,
-        [Goal("g1", 3.0, 1.0, "P1")],
-        HeadingPolicy(),
-        start=Pose2D(1.8, 1.0, 0.0),
-        seed=0,
-        mode="static",
-    )
+    res = _static(ARENA, [Goal("g1", 3.0, 1.0, "P1")], Pose2D(1.8, 1.0, 0.0))
     (g,) = res.goals
     assert g.outcome == "sprayed" and g.final_error_m <= 0.2
     assert 1.0 <= g.path_m <= 1.3 and g.time_s < 12.0
@@ -99,13 +97,10 @@ def test_stop_on_contact_ends_the_mission():
     sub-goals), supervisor off: it clips the stone; the mission stops there and the second goal
     is never started."""
     goals = [Goal("g1", 5.0, 2.22, "P1"), Goal("g2", 1.0, 1.0, "P2")]
-    res = run_mission(
+    res = _static(
         STONE,
         goals,
-        HeadingPolicy(),
-        start=Pose2D(1.0, 2.22, 0.0),
-        seed=0,
-        mode="static",
+        Pose2D(1.0, 2.22, 0.0),
         supervisor=False,
         config=RuntimeConfig(lookahead_m=6.0, carrot_clearance_m=0.0),
         stop_on_contact=True,
@@ -173,14 +168,7 @@ def test_a_goal_round_the_end_of_a_row_is_reached_without_cutting_the_corner():
             ],
         }
     )
-    res = run_mission(
-        row,
-        [Goal("g", 3.2, 2.45, "P")],
-        HeadingPolicy(),
-        start=Pose2D(3.0, 1.6, 0.0),
-        seed=0,
-        mode="static",
-    )
+    res = _static(row, [Goal("g", 3.2, 2.45, "P")], Pose2D(3.0, 1.6, 0.0))
     (g,) = res.goals
     assert g.outcome == "sprayed" and g.final_error_m <= 0.2 and g.time_s < 20.0
     assert res.contacts == []

@@ -227,7 +227,7 @@ def _oracle(fm, task, world_seed: int, mode: str, policy) -> tuple[bool, float |
     from ugv_stack.bridge.sim import SimRobot
     from ugv_stack.messages import Goal
     from ugv_stack.planning import path_length
-    from ugv_stack.runtime import Runtime
+    from ugv_stack.runtime import Runtime, RuntimeConfig
 
     robot = SimRobot(fm, seed=world_seed, mode=mode)
     try:
@@ -235,7 +235,7 @@ def _oracle(fm, task, world_seed: int, mode: str, policy) -> tuple[bool, float |
         walkers = robot.world.walkers
     finally:
         robot.world.close()
-    rt = Runtime(policy, fm)
+    rt = Runtime(policy, fm, RuntimeConfig(localise=False))  # planning only: no map matcher
     path = rt.goal_path(task.start, Goal("oracle", task.goal[0], task.goal[1]))
     length = path_length(path) if path is not None else task.path_length_m
     res = reachable(
@@ -267,8 +267,13 @@ def _init_worker(kind: str, model: str | None) -> None:
 
 
 def _worker(job: tuple) -> list:
+    return _run_job(job, _POLICY)
+
+
+def _run_job(job: tuple, pol) -> list:
+    """:func:`run_episode` for one of :func:`run_bench`'s jobs, with policy ``pol``."""
     index, seed, mode, conditions, evade, localise, oracle, pictures = job
-    return run_episode(index, seed, mode, _POLICY, conditions, evade, localise, oracle, pictures)
+    return run_episode(index, seed, mode, pol, conditions, evade, localise, oracle, pictures)
 
 
 # -- summaries ---------------------------------------------------------------------------------
@@ -416,20 +421,17 @@ def format_table(summary: dict) -> str:
         ("pose error, p95 of episode max [m]", "pose_error_max_p95_m", "{:.3f}"),
         ("interventions", "interventions_total", "{}"),
     ]
+    if all("oracle_feasible" in summary["conditions"][c] for c in conds):
+        rows += [
+            ("oracle: feasible episodes", "oracle_feasible", "{}"),
+            ("success among feasible", "success_rate_of_feasible", "{:.1%}"),
+            ("successes called infeasible", "successes_the_oracle_calls_infeasible", "{}"),
+        ]
     lines = [f"{'supervisor':<34}" + "".join(f"{c:>10}" for c in conds)]
     for label, key, fmt in rows:
         vals = [summary["conditions"][c][key] for c in conds]
         cells = ["-" if v is None else fmt.format(v) for v in vals]
         lines.append(f"{label:<34}" + "".join(f"{c:>10}" for c in cells))
-    if all("oracle_feasible" in summary["conditions"][c] for c in conds):
-        for label, key, fmt in (
-            ("oracle: feasible episodes", "oracle_feasible", "{}"),
-            ("success among feasible", "success_rate_of_feasible", "{:.1%}"),
-            ("successes called infeasible", "successes_the_oracle_calls_infeasible", "{}"),
-        ):
-            vals = [summary["conditions"][c][key] for c in conds]
-            cells = ["-" if v is None else fmt.format(v) for v in vals]
-            lines.append(f"{label:<34}" + "".join(f"{c:>10}" for c in cells))
     for c in conds:
         other = summary["conditions"][c]["other_failures"]
         if other:
@@ -513,7 +515,7 @@ def run_bench(
     try:
         if workers == 1 or episodes == 1:
             for job in jobs:
-                done(_run_inline(job, pol))
+                done(_run_job(job, pol))
         else:
             import multiprocessing as mp
 
@@ -541,11 +543,6 @@ def run_bench(
     if len(conditions) == 2:
         summary["comparison"] = compare(by_cond["on"], by_cond["off"])
     return summary, records
-
-
-def _run_inline(job: tuple, pol) -> list:
-    index, seed, mode, conditions, evade, localise, oracle, pictures = job
-    return run_episode(index, seed, mode, pol, conditions, evade, localise, oracle, pictures)
 
 
 def _parse_only(text: str | None) -> list[int] | None:

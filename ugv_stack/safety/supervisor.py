@@ -768,19 +768,24 @@ class SafetySupervisor:
             return math.inf, None
         if pred.malformed is not None:
             return -math.inf, pred.malformed
-        # The rules, the evasion test and the runtime ask the same questions of one prediction
-        # within a tick: remembered per prediction (which is immutable).
-        if pred is not self._gap_pred or len(self._gap_memo) > 256:
-            self._gap_pred, self._gap_memo = pred, {}
         key = (v, w, pose, horizon)
-        hit = self._gap_memo.get(key)
+        hit = self._gap_memo.get(key) if pred is self._gap_pred else None
         if hit is not None:
             return hit
+        memo = self._gaps_memo(pred, 1)
         gap = self._track_gaps(pred, ((v, w),), pose, horizon)[0]  # (T,)
         j = int(np.argmin(gap))
-        out = (float(gap[j]), pred.tracks[j])
-        self._gap_memo[key] = out
+        memo[key] = out = (float(gap[j]), pred.tracks[j])
         return out
+
+    def _gaps_memo(self, pred: PeoplePrediction, room: int) -> dict:
+        """The remembered gaps of ``pred`` (emptied for a new prediction, or before it holds
+        more than 256), with ``room`` more to be added. The rules, the evasion test and the
+        runtime ask the same questions of one prediction within a tick; a prediction is
+        immutable, so its answers stay right."""
+        if pred is not self._gap_pred or len(self._gap_memo) + room > 256:
+            self._gap_pred, self._gap_memo = pred, {}
+        return self._gap_memo
 
     def gaps_from(
         self,
@@ -800,11 +805,10 @@ class SafetySupervisor:
             return np.full(len(cmds), -math.inf)
         gaps = self._track_gaps(pred, cmds, pose, horizon)  # (M, T)
         if remember:
-            if pred is not self._gap_pred or len(self._gap_memo) + len(cmds) > 256:
-                self._gap_pred, self._gap_memo = pred, {}
+            memo = self._gaps_memo(pred, len(cmds))
             best = np.argmin(gaps, axis=1)
             for (v, w), j, g in zip(cmds.tolist(), best.tolist(), gaps, strict=True):
-                self._gap_memo[(v, w, pose, horizon)] = (float(g[j]), pred.tracks[j])
+                memo[(v, w, pose, horizon)] = (float(g[j]), pred.tracks[j])
         return gaps.min(axis=1)
 
     def person_gap(
