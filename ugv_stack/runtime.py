@@ -199,6 +199,10 @@ class Runtime:
         self.recoveries = 0  # recovery manoeuvres (back up, turn) started
         self.evasions = 0  # ticks spent evading a person (supervisor ``evade`` rule)
         self._evading: int | None = None  # index of last tick's evasive command
+        # Where each evasion candidate takes the robot at the ranking times, in the robot frame
+        # (a constant: rotated and moved to the pose on each search).
+        h = self.supervisor.config.evade_horizon
+        self._evade_local = arc_points((0.0, 0.0, 0.0), EVADE_CANDIDATES, np.linspace(h / 6, h, 6))
         self.ekf = OdomEKF()
         self.tracker = PeopleTracker(field_map)
         self._walkways = Walkways(field_map.people) if field_map.people else None
@@ -443,13 +447,14 @@ class Runtime:
             if keep >= below:
                 return None
         # Every tried candidate is asked about again (person_allows, the supervisor's rules)
-        # over both horizons: answer those questions for all candidates at once.
+        # over both horizons: answer those questions in two vectorised calls (all candidates
+        # over the evasion horizon, the ones tried over the normal one).
         gaps = sup.gaps_from(pred, EVADE_CANDIDATES, pose, h, remember=True)
-        sup.gaps_from(pred, EVADE_CANDIDATES, pose, None, remember=True)
         # Rank: predicted gap, plus distance from the map's walkways (people walk them) where
         # the evasion ends, minus a penalty for running into mapped plants, stones or the fence.
-        times = np.linspace(h / 6, h, 6)
-        xy = arc_points((pose.x, pose.y, pose.yaw), EVADE_CANDIDATES, times)  # (M, 6, 2)
+        c, s = math.cos(pose.yaw), math.sin(pose.yaw)
+        lx, ly = self._evade_local[..., 0], self._evade_local[..., 1]
+        xy = np.stack([pose.x + c * lx - s * ly, pose.y + s * lx + c * ly], axis=-1)  # (M, 6, 2)
         ci, cj = self.grid.cells(xy[..., 0], xy[..., 1])
         blocked = self.grid.clearance[ci, cj].min(axis=1) < self.cfg.carrot_clearance_m
         score = gaps - 10.0 * blocked
@@ -463,7 +468,10 @@ class Runtime:
         if last is not None and last in order and score[last] >= score[order[0]] - EVADE_KEEP_M:
             order.remove(last)  # keep going the way it started (no dithering between ties)
             order.insert(0, last)
-        for i in order[: self.cfg.evade_tries]:
+        tries = order[: self.cfg.evade_tries]
+        if tries:  # the normal horizon's questions, for the candidates that will be asked
+            sup.gaps_from(pred, EVADE_CANDIDATES[tries], pose, None, remember=True)
+        for i in tries:
             v, w = (float(x) for x in EVADE_CANDIDATES[i])
             if not sup.person_allows(v, w, pose, pred):
                 continue  # the person rule would refuse it: do not ask

@@ -129,9 +129,17 @@ class _Entry:
     x: np.ndarray = field(repr=False, default=None)  # posterior after this entry
     P: np.ndarray = field(repr=False, default=None)
     yaw_row: int = field(init=False, repr=False, default=-1)  # row of YAW in idx, -1 if none
+    sel: np.ndarray = field(init=False, repr=False, default=None)  # idx as an index array
 
     def __post_init__(self) -> None:
         self.yaw_row = self.idx.index(YAW) if YAW in self.idx else -1
+        self.sel = _SEL.get(self.idx)
+        if self.sel is None:
+            self.sel = np.array(self.idx, dtype=np.intp)
+
+
+# Index arrays for the measurement layouts in use (odometry pose and/or twist, IMU yaw rate).
+_SEL = {k: np.array(k, dtype=np.intp) for k in ((X, Y, YAW, V, W), (X, Y, YAW), (V, W), (W,))}
 
 
 def _wrap(a: float) -> float:
@@ -145,6 +153,8 @@ def _var(cov: np.ndarray | None, i: int, default_std: float) -> float:
 
 def _vars(cov, entries: tuple[tuple[int, float], ...]) -> list[float]:
     """:func:`_var` for several ``(i, default_std)`` entries, converting ``cov`` once."""
+    if cov is None:  # the common case: no covariance in the message
+        return [default_std**2 for _, default_std in entries]
     arr = None
     if cov is not None:
         try:
@@ -181,6 +191,7 @@ class OdomEKF:
             raise ValueError("OdomEKF: fuse_pose and fuse_twist cannot both be False")
         self.fuse_pose = fuse_pose
         self.fuse_twist = fuse_twist
+        self._idx = (X, Y, YAW) * fuse_pose + (V, W) * fuse_twist  # state entries fused
         self.counters = EkfCounters()
         self._kf = KalmanFilter(dim_x=DIM_X, dim_z=1)
         self._kf.inv = small_inv  # filterpy's hook for S^-1; see the module docstring
@@ -224,9 +235,9 @@ class OdomEKF:
         except (AttributeError, TypeError, ValueError):
             self.counters.invalid += 1
             return False
-        idx = (X, Y, YAW) * self.fuse_pose + (V, W) * self.fuse_twist
-        z = full[list(idx)]
-        if not (math.isfinite(t) and np.isfinite(z).all()):
+        idx = self._idx
+        z = full[_SEL[idx]]
+        if not (math.isfinite(t) and math.isfinite(float(z.sum()))):
             self.counters.invalid += 1
             return False
         pv = _vars(msg.pose_covariance, ((0, ODOM_POS_STD), (1, ODOM_POS_STD), (2, ODOM_YAW_STD)))
@@ -374,7 +385,7 @@ class OdomEKF:
             H = self._H[e.idx] = _selector(e.idx)
         # The residual is linear except for yaw: present z with its yaw unwrapped around the
         # prior so that filterpy's z - H x is the wrapped residual.
-        z = xp[list(e.idx)]
+        z = xp[e.sel]
         yres = e.z - z
         if e.yaw_row >= 0:
             k = e.yaw_row
@@ -403,7 +414,25 @@ class OdomEKF:
 
     def _insert(self, e: _Entry) -> bool:
         self._last_was_gated = False
-        stamps = [x.stamp for x in self._entries]
+        ents = self._entries
+        if ents and e.stamp >= ents[-1].stamp:  # in order (the usual case): append
+            j = len(ents) - 1
+            while j >= 0 and ents[j].stamp >= e.stamp - 1e-9:
+                if ents[j].kind == e.kind:
+                    self.counters.duplicate += 1
+                    return False
+                j -= 1
+            last = ents[-1]
+            if not self._apply(e, last.x, last.P, last.stamp):
+                if self._last_was_gated:
+                    self.counters.rejected += 1
+                return False
+            self.counters.accepted += 1
+            ents.append(e)
+            self._last_was_gated = False
+            self._prune()
+            return True
+        stamps = [x.stamp for x in ents]
         lo = bisect.bisect_left(stamps, e.stamp - 1e-9)
         hi = bisect.bisect_right(stamps, e.stamp + 1e-9)
         same = any(self._entries[j].kind == e.kind for j in range(lo, hi))
