@@ -663,14 +663,17 @@ class SafetySupervisor:
         centers, radii = self._circles[idx], self._radii[idx]
         p0 = (pose.x, pose.y, pose.yaw)
         # A scaled twist (a v, a w) runs the same arc: its pose at t is the full twist's at a t.
-        poses = arc_poses(p0, v, w, self._ladder_times)  # first row: t = 0, the start pose
+        # The full command first (the usual answer: it keeps clear); the ladder only if not.
         nl, nk = self._ladder_times_shape
-        Dall = self.footprint.distance(poses, centers, radii)
-        d0, D = Dall[0], Dall[1:].reshape(nl, nk, -1)
+        t = self._ladder_times
+        Dall = self.footprint.distance(arc_poses(p0, v, w, t[: 1 + nk]), centers, radii)
+        d0 = Dall[0]  # first row: t = 0, the start pose
+        if not ((Dall[1:] < cfg.plant_clearance) & (Dall[1:] < d0[None, :] - 1e-9)).any():
+            return []
+        rest = self.footprint.distance(arc_poses(p0, v, w, t[1 + nk :]), centers, radii)
+        D = np.concatenate([Dall[1:], rest]).reshape(nl, nk, -1)
         bad = (D < cfg.plant_clearance) & (D < d0[None, None, :] - 1e-9)
         ok = ~bad.any(axis=(1, 2))
-        if ok[0]:
-            return []
         j = int(np.argmax(bad[0].any(axis=0)))
         name = self._obstacle_name(idx[j])
         if ok.any():
