@@ -4,7 +4,10 @@ Runs the runtime in the loop with the simulated robot on the demo field (dynamic
 demo's goals) and times every tick: scan cleaning + sectors + people tracker (``scan_us``, on
 ticks where a 360-beam scan arrived), EKF updates (``odom_imu_us``), estimate, observation,
 ONNX inference (``policy_us``), supervisor (``shield_us``) and the whole tick (``tick_us``).
-Only the runtime's own work is timed, not the simulator's.
+Only the runtime's own work is timed, not the simulator's. ``--runs N`` repeats the same
+mission (the same ticks; only the timing differs) and reports medians over the runs, with each
+run's tick p50 / p99 / max under ``runs``: on a machine whose speed drifts, one run's p99 moves
+by 10-20 %.
 """
 
 from __future__ import annotations
@@ -18,6 +21,15 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--model", default=None, help="ONNX model (default: the shipped one)")
     p.add_argument("--policy", choices=["onnx", "heuristic"], default="onnx")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument(
+        "--runs",
+        type=int,
+        default=1,
+        help="repeat the mission this many times; figures are medians over runs (default 1)",
+    )
+    p.add_argument(
+        "--goals", type=int, default=None, help="only the first N demo goals (default: all)"
+    )
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=_run)
 
@@ -28,16 +40,77 @@ def _pct(v, q):
     return round(float(np.percentile(v, q)), 1) if len(v) else None
 
 
+def _one_run(stage_us: dict, ticks: int) -> dict:
+    """One mission's figures [us] from its per-tick stage times."""
+    import numpy as np
+
+    scan_ticks = [x for x in stage_us.get("scan_us", []) if x > 0]
+    return {
+        "ticks": ticks,
+        "tick_p50_us": _pct(stage_us["tick_us"], 50),
+        "tick_p99_us": _pct(stage_us["tick_us"], 99),
+        "tick_max_us": round(float(np.max(stage_us["tick_us"])), 1),
+        "stages": {
+            k: {"p50_us": _pct(v, 50), "p99_us": _pct(v, 99), "n": len(v)}
+            for k, v in sorted(stage_us.items())
+            if k not in ("tick_us", "scan_us")
+        },
+        "scan_ticks": {
+            "n": len(scan_ticks),
+            "p50_us": _pct(scan_ticks, 50),
+            "p99_us": _pct(scan_ticks, 99),
+        },
+    }
+
+
+def _median_of(runs: list[dict]) -> dict:
+    """The runs' figures, each the median over runs (counts from the first run)."""
+    import statistics
+
+    def med(get):
+        vals = [get(r) for r in runs]
+        vals = [v for v in vals if v is not None]
+        return round(statistics.median(vals), 1) if vals else None
+
+    first = runs[0]
+    return {
+        "ticks": first["ticks"],
+        "tick_p50_us": med(lambda r: r["tick_p50_us"]),
+        "tick_p99_us": med(lambda r: r["tick_p99_us"]),
+        "tick_max_us": med(lambda r: r["tick_max_us"]),
+        "stages": {
+            k: {
+                "p50_us": med(lambda r, k=k: r["stages"][k]["p50_us"]),
+                "p99_us": med(lambda r, k=k: r["stages"][k]["p99_us"]),
+                "n": v["n"],
+            }
+            for k, v in first["stages"].items()
+        },
+        "scan_ticks": {
+            "n": first["scan_ticks"]["n"],
+            "p50_us": med(lambda r: r["scan_ticks"]["p50_us"]),
+            "p99_us": med(lambda r: r["scan_ticks"]["p99_us"]),
+        },
+    }
+
+
 def _run(a: argparse.Namespace) -> int:
     import platform
 
-    import numpy as np
-
     from ugv_stack.commands.demo import DEMO_START, load_demo_goals
+    from ugv_stack.errors import UserError
     from ugv_stack.field import DEMO_FIELD, load_field
 
+    if a.runs < 1:
+        raise UserError(f"bench runtime: --runs must be at least 1, got {a.runs}")
     fm = load_field(DEMO_FIELD)
     goals = load_demo_goals(fm)
+    if a.goals is not None:
+        if not 1 <= a.goals <= len(goals):
+            raise UserError(
+                f"bench runtime: --goals must be between 1 and {len(goals)}, got {a.goals}"
+            )
+        goals = goals[: a.goals]
     if a.policy == "heuristic":
         from ugv_stack.policy.heuristic import HeadingPolicy
 
@@ -48,24 +121,14 @@ def _run(a: argparse.Namespace) -> int:
         policy = OnnxPolicy(a.model or DEFAULT_MODEL)
     from sim.sil import run_mission
 
-    res = run_mission(fm, goals, policy, start=DEMO_START, seed=a.seed, record_stages=True)
-    st = res.stage_us
-    scan_ticks = [x for x in st.get("scan_us", []) if x > 0]
+    runs = []
+    for _ in range(a.runs):
+        res = run_mission(fm, goals, policy, start=DEMO_START, seed=a.seed, record_stages=True)
+        runs.append(_one_run(res.stage_us, res.ticks))
     out = {
-        "ticks": res.ticks,
-        "tick_p50_us": _pct(st["tick_us"], 50),
-        "tick_p99_us": _pct(st["tick_us"], 99),
-        "tick_max_us": round(float(np.max(st["tick_us"])), 1),
-        "stages": {
-            k: {"p50_us": _pct(v, 50), "p99_us": _pct(v, 99), "n": len(v)}
-            for k, v in sorted(st.items())
-            if k not in ("tick_us", "scan_us")
-        },
-        "scan_ticks": {
-            "n": len(scan_ticks),
-            "p50_us": _pct(scan_ticks, 50),
-            "p99_us": _pct(scan_ticks, 99),
-        },
+        **_median_of(runs),
+        "runs": [{k: r[k] for k in ("tick_p50_us", "tick_p99_us", "tick_max_us")} for r in runs],
+        "goals": len(goals),
         "policy": a.policy,
         "beams": 360,
         "python": platform.python_version(),
@@ -73,11 +136,16 @@ def _run(a: argparse.Namespace) -> int:
     if a.json:
         print(json.dumps(out))
     else:
+        what = f"median of {a.runs} runs, " if a.runs > 1 else ""
         print(
-            f"ticks {out['ticks']}: tick p50 {out['tick_p50_us']} us, p99 {out['tick_p99_us']} us"
+            f"ticks {out['ticks']} ({what}{len(goals)} goal{'s' if len(goals) != 1 else ''}): tick p50 {out['tick_p50_us']} us, "
+            f"p99 {out['tick_p99_us']} us"
         )
+        if a.runs > 1:
+            print("  runs p99: " + ", ".join(f"{r['tick_p99_us']}" for r in out["runs"]) + " us")
         print(
-            f"  scan (clean + sectors + tracker): p50 {out['scan_ticks']['p50_us']} us, p99 {out['scan_ticks']['p99_us']} us"
+            f"  scan (clean + sectors + tracker): p50 {out['scan_ticks']['p50_us']} us, "
+            f"p99 {out['scan_ticks']['p99_us']} us"
         )
         for k, v in out["stages"].items():
             print(f"  {k:<14} p50 {v['p50_us']} us  p99 {v['p99_us']} us")
