@@ -9,10 +9,13 @@ from ugv_stack.cli import main
 STAGES = {"estimate_us", "observe_us", "odom_imu_us", "policy_us", "shield_us", "localise_us"}
 
 
-def test_bench_runtime_json_reports_every_stage_and_the_median_of_runs(capsys):
-    rc = main(["bench", "runtime", "--goals", "1", "--runs", "2", "--json"])
+def test_bench_runtime_json_reports_every_stage_and_the_median_of_runs(tmp_path, capsys):
+    rc = main(["bench", "runtime", "--goals", "1", "--runs", "2", "--out", str(tmp_path), "--json"])
     assert rc == 0
     out = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert (tmp_path / "latency.png").stat().st_size > 20_000
+    saved = json.loads((tmp_path / "runtime.json").read_text())
+    assert saved["runs"] == out["runs"] and saved["tick_p99_us"] == out["tick_p99_us"]
     assert out["goals"] == 1 and out["beams"] == 360 and out["policy"] == "onnx"
     assert STAGES <= set(out["stages"])
     assert len(out["runs"]) == 2

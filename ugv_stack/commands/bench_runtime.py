@@ -30,8 +30,53 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--goals", type=int, default=None, help="only the first N demo goals (default: all)"
     )
+    p.add_argument("--out", default=None, help="write OUT/runtime.json and OUT/latency.png")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=_run)
+
+
+GOAL_P99_US = 2000.0  # the issue's budget for the tick's p99 [us]
+
+
+def plot(out: dict, ticks_us: list, path) -> None:
+    """Left: each run's tick-latency distribution (the share of ticks at or under a time), with
+    the p50, p99 and the 2 ms goal; right: each stage's p50 and p99 (medians over runs)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    fig, (a, b) = plt.subplots(1, 2, figsize=(11, 4), gridspec_kw={"width_ratios": [3, 2]})
+    for i, t in enumerate(ticks_us):
+        t = np.sort(np.asarray(t, dtype=float))
+        a.plot(t, np.arange(1, len(t) + 1) / len(t), lw=1, label=f"run {i + 1}" if i < 8 else None)
+    a.axvline(out["tick_p50_us"], color="0.5", ls=":", lw=1)
+    a.axvline(
+        out["tick_p99_us"], color="tab:red", ls="--", lw=1, label=f"p99 {out['tick_p99_us']:.0f} us"
+    )
+    a.axvline(GOAL_P99_US, color="k", lw=1, label="goal: p99 <= 2 ms")
+    a.axhline(0.99, color="0.7", lw=0.8)
+    a.set_xscale("log")
+    a.set_xlabel("tick time [us] (log)")
+    a.set_ylabel("share of ticks at or under it")
+    a.set_ylim(0, 1.01)
+    a.legend(fontsize=7, loc="lower right")
+    a.set_title(f"{out['ticks']} ticks per run, {len(ticks_us)} run(s), {out['goals']} goal(s)")
+    rows = {**out["stages"], "scan_us (scan ticks)": out["scan_ticks"]}
+    names = list(rows)
+    y = np.arange(len(names))
+    p50 = [rows[k]["p50_us"] or 0 for k in names]
+    p99 = [rows[k]["p99_us"] or 0 for k in names]
+    b.barh(y + 0.2, p50, 0.4, label="p50")
+    b.barh(y - 0.2, p99, 0.4, label="p99")
+    b.set_yticks(y, [k.replace("_us", "") for k in names], fontsize=8)
+    b.set_xlabel("stage time [us]")
+    b.legend(fontsize=7)
+    b.set_title("per stage (medians over runs)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
 
 
 def _pct(v, q):
@@ -121,10 +166,11 @@ def _run(a: argparse.Namespace) -> int:
         policy = OnnxPolicy(a.model or DEFAULT_MODEL)
     from sim.sil import run_mission
 
-    runs = []
+    runs, ticks_us = [], []
     for _ in range(a.runs):
         res = run_mission(fm, goals, policy, start=DEMO_START, seed=a.seed, record_stages=True)
         runs.append(_one_run(res.stage_us, res.ticks))
+        ticks_us.append(res.stage_us["tick_us"])
     out = {
         **_median_of(runs),
         "runs": [{k: r[k] for k in ("tick_p50_us", "tick_p99_us", "tick_max_us")} for r in runs],
@@ -133,6 +179,14 @@ def _run(a: argparse.Namespace) -> int:
         "beams": 360,
         "python": platform.python_version(),
     }
+    if a.out:
+        from pathlib import Path
+
+        d = Path(a.out)
+        d.mkdir(parents=True, exist_ok=True)
+        (d / "runtime.json").write_text(json.dumps(out, indent=1))
+        plot(out, ticks_us, d / "latency.png")
+        out["files"] = [str(d / "runtime.json"), str(d / "latency.png")]
     if a.json:
         print(json.dumps(out))
     else:
@@ -149,4 +203,6 @@ def _run(a: argparse.Namespace) -> int:
         )
         for k, v in out["stages"].items():
             print(f"  {k:<14} p50 {v['p50_us']} us  p99 {v['p99_us']} us")
+        if a.out:
+            print("wrote " + " and ".join(out["files"]))
     return 0
