@@ -95,6 +95,22 @@ def test_duplicates_and_late_messages_are_refused():
     assert ekf.counters.late == 1 and ekf.state().pose == before.pose
 
 
+def test_same_stamp_odometry_and_imu_both_fuse_and_repeats_are_duplicates():
+    """Odometry and IMU stamped alike (the simulator's habit) are two measurements; the same
+    kind at the same stamp again is a duplicate, also when the other kind came in between."""
+    ekf = OdomEKF()
+    assert ekf.update_odom(Odometry(Header(0.0, "odom"), Pose2D(0.0, 0.0, 0.0), 0.2, 0.1))
+    for k in range(1, 4):
+        t = 0.05 * k
+        odom = Odometry(Header(t, "odom"), Pose2D(0.2 * t, 0.0, 0.1 * t), 0.2, 0.1)
+        imu = Imu(Header(t, "imu"), 0.1)
+        assert ekf.update_odom(odom) and ekf.update_imu(imu)
+        assert not ekf.update_imu(imu) and not ekf.update_odom(odom)
+    assert ekf.counters.accepted == 6 and ekf.counters.duplicate == 6
+    assert ekf.counters.reordered == 0
+    assert ekf.state().stamp == pytest.approx(0.15)
+
+
 def test_outlier_odometry_jump_is_gated():
     ekf = OdomEKF()
     msgs = [m for m in measurements(0.2, 0.0, 3.0, seed=4) if isinstance(m, Odometry)]

@@ -155,12 +155,10 @@ def _vars(cov, entries: tuple[tuple[int, float], ...]) -> list[float]:
     """:func:`_var` for several ``(i, default_std)`` entries, converting ``cov`` once."""
     if cov is None:  # the common case: no covariance in the message
         return [default_std**2 for _, default_std in entries]
-    arr = None
-    if cov is not None:
-        try:
-            arr = np.asarray(cov, dtype=np.float64)
-        except (TypeError, ValueError):
-            arr = None
+    try:
+        arr = np.asarray(cov, dtype=np.float64)
+    except (TypeError, ValueError):
+        arr = None
     out = []
     for i, default_std in entries:
         v = math.nan
