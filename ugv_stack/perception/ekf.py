@@ -412,37 +412,12 @@ class OdomEKF:
 
     def _insert(self, e: _Entry) -> bool:
         self._last_was_gated = False
+        i = self._slot(e)
+        if i is None:
+            return False
         ents = self._entries
-        if ents and e.stamp >= ents[-1].stamp:  # in order (the usual case): append
-            j = len(ents) - 1
-            while j >= 0 and ents[j].stamp >= e.stamp - 1e-9:
-                if ents[j].kind == e.kind:
-                    self.counters.duplicate += 1
-                    return False
-                j -= 1
-            last = ents[-1]
-            if not self._apply(e, last.x, last.P, last.stamp):
-                if self._last_was_gated:
-                    self.counters.rejected += 1
-                return False
-            self.counters.accepted += 1
-            ents.append(e)
-            self._last_was_gated = False
-            self._prune()
-            return True
-        stamps = [x.stamp for x in ents]
-        lo = bisect.bisect_left(stamps, e.stamp - 1e-9)
-        hi = bisect.bisect_right(stamps, e.stamp + 1e-9)
-        same = any(self._entries[j].kind == e.kind for j in range(lo, hi))
-        if same or (not self._entries and e.kind == "odom" and abs(e.stamp - self._base_t) < 1e-9):
-            self.counters.duplicate += 1
-            return False
-        if e.stamp < self._base_t:
-            self.counters.late += 1
-            return False
-        i = bisect.bisect_right(stamps, e.stamp)
         if i > 0:
-            prev = self._entries[i - 1]
+            prev = ents[i - 1]
             x, P, t0 = prev.x, prev.P, prev.stamp
         else:
             x, P, t0 = self._base_x, self._base_P, self._base_t
@@ -451,20 +426,44 @@ class OdomEKF:
                 self.counters.rejected += 1
             return False
         self.counters.accepted += 1
-        tail = self._entries[i:]
-        if tail:
+        if i == len(ents):
+            ents.append(e)
+        else:  # out of order: the newer entries are re-applied after it
             self.counters.reordered += 1
-        kept = self._entries[:i] + [e]
-        for old in tail:
-            last = kept[-1]
-            if self._apply(old, last.x, last.P, last.stamp):
-                kept.append(old)
-            else:
-                self.counters.re_rejected += 1
-        self._entries = kept
+            kept = ents[:i] + [e]
+            for old in ents[i:]:
+                last = kept[-1]
+                if self._apply(old, last.x, last.P, last.stamp):
+                    kept.append(old)
+                else:
+                    self.counters.re_rejected += 1
+            self._entries = kept
         self._last_was_gated = False
         self._prune()
         return True
+
+    def _slot(self, e: _Entry) -> int | None:
+        """The history index ``e`` goes to; None (counted) for a duplicate or a late message."""
+        ents = self._entries
+        if ents and e.stamp >= ents[-1].stamp:  # in order (the usual case): no search
+            j = len(ents) - 1
+            while j >= 0 and ents[j].stamp >= e.stamp - 1e-9:
+                if ents[j].kind == e.kind:
+                    self.counters.duplicate += 1
+                    return None
+                j -= 1
+            return len(ents)
+        stamps = [x.stamp for x in ents]
+        lo = bisect.bisect_left(stamps, e.stamp - 1e-9)
+        hi = bisect.bisect_right(stamps, e.stamp + 1e-9)
+        same = any(ents[j].kind == e.kind for j in range(lo, hi))
+        if same or (not ents and e.kind == "odom" and abs(e.stamp - self._base_t) < 1e-9):
+            self.counters.duplicate += 1
+            return None
+        if e.stamp < self._base_t:
+            self.counters.late += 1
+            return None
+        return bisect.bisect_right(stamps, e.stamp)
 
     def _prune(self) -> None:
         newest = self._entries[-1].stamp
