@@ -7,7 +7,7 @@ ONNX inference (``policy_us``), supervisor (``shield_us``) and the whole tick (`
 Only the runtime's own work is timed, not the simulator's. ``--runs N`` repeats the same
 mission (the same ticks; only the timing differs) and reports medians over the runs, with each
 run's tick p50 / p99 / max under ``runs``: on a machine whose speed drifts, one run's p99 moves
-by 10-20 %.
+by 10-50 % (seen on the 2-core development machine).
 """
 
 from __future__ import annotations
