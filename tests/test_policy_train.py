@@ -95,6 +95,39 @@ def test_agent_state_roundtrip_continues_identically():
     assert rng is not None
 
 
+@pytest.mark.parametrize("algo", ["td3", "ddpg"])
+def test_saturation_penalty_frees_a_saturated_actor(algo):
+    """An actor pushed deep into tanh saturation (as the 5,000 random warm-up steps left one on
+    seed 3: pre-tanh outputs about -16 and +18) gets no gradient from the critic; the penalty
+    on pre-tanh outputs beyond +/- sat_bound pulls it back, and is zero inside the bound."""
+    from ugv_stack.policy.ddpg import DDPG, DDPGConfig
+    from ugv_stack.policy.nets import saturation_penalty
+
+    z = torch.tensor([[-2.9, 2.0], [0.0, 3.0]])
+    assert saturation_penalty(z, 3.0).item() == 0.0
+    assert saturation_penalty(torch.tensor([[5.0, -3.0]]), 3.0).item() == pytest.approx(2.0)
+    batch = {
+        "obs": torch.rand(64, 4),
+        "act": torch.rand(64, 2) * 2 - 1,
+        "rew": torch.randn(64, 1),
+        "next_obs": torch.rand(64, 4),
+        "done": torch.zeros(64, 1),
+    }
+
+    def saturated_after(penalty: float) -> float:
+        cls, cfg_cls = (TD3, TD3Config) if algo == "td3" else (DDPG, DDPGConfig)
+        agent = cls(4, 2, cfg_cls(hidden=(32, 32), actor_lr=1e-2, sat_penalty=penalty), seed=0)
+        with torch.no_grad():  # saturate: a huge bias on the last layer
+            agent.actor.net[-1].bias.copy_(torch.tensor([-16.0, 18.0]))
+        for _ in range(200):
+            agent.update(batch)
+        with torch.no_grad():
+            return agent.actor.net(batch["obs"]).abs().max().item()
+
+    assert saturated_after(0.0) > 15.0  # stuck: tanh' is 0 there
+    assert saturated_after(1.0) < 8.0  # freed (Adam at lr 1e-2: about 0.01 per step)
+
+
 def test_trainer_resume_continues_counters_and_buffer(tmp_path):
     tr, ck = _train(tmp_path, "td3", 600, save_buffer=True)
     first = load_checkpoint(ck)

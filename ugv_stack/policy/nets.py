@@ -31,6 +31,17 @@ class Actor(nn.Module):
         return torch.tanh(self.net(obs))
 
 
+def saturation_penalty(z: torch.Tensor, bound: float) -> torch.Tensor:
+    """Mean of max(|z| - bound, 0)^2 over the actor's pre-tanh outputs ``z``: zero inside
+    [-bound, bound], so it changes nothing there, and it pulls a saturated output back.
+
+    Without it an actor can drive ``tanh`` so deep into saturation (|z| ~ 16 seen here after
+    the warm-up on some seeds: standing still and spinning) that its gradient is exactly zero
+    and it never learns again, whatever the critic later says.
+    """
+    return torch.relu(z.abs() - bound).pow(2).mean()
+
+
 class Critic(nn.Module):
     """(obs, action) -> Q (B, 1)."""
 

@@ -26,7 +26,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from ugv_stack.policy.nets import Actor, Critic, soft_update
+from ugv_stack.policy.nets import Actor, Critic, saturation_penalty, soft_update
 
 
 @dataclass
@@ -49,6 +49,8 @@ class TD3Config:
     n_envs: int = 4  # environments stepping in parallel
     reward_scale: float = 0.1  # rewards are multiplied by this before learning
     grad_clip: float = 10.0  # max grad norm (0 = off)
+    sat_penalty: float = 1.0  # weight of the actor's tanh-saturation penalty (0 = off) ...
+    sat_bound: float = 3.0  # ... on pre-tanh outputs beyond +/- this (tanh(3) = 0.995)
     extra: dict = field(default_factory=dict)
 
     @classmethod
@@ -68,6 +70,7 @@ class TD3Config:
                 n_envs=1,
                 reward_scale=1.0,
                 grad_clip=0.0,
+                sat_penalty=0.0,
             )
         raise ValueError(f"unknown TD3 preset {name!r}; expected 'fast' or 'paper'")
 
@@ -128,7 +131,10 @@ class TD3:
         self.n_updates += 1
         out = {"critic_loss": critic_loss.item(), "q": q1.mean().item()}
         if self.n_updates % cfg.policy_delay == 0:
-            actor_loss = -self.critic1(obs, self.actor(obs)).mean()
+            z = self.actor.net(obs)  # pre-tanh
+            actor_loss = -self.critic1(obs, torch.tanh(z)).mean()
+            if cfg.sat_penalty:
+                actor_loss = actor_loss + cfg.sat_penalty * saturation_penalty(z, cfg.sat_bound)
             self.actor_opt.zero_grad(set_to_none=True)
             actor_loss.backward()
             if cfg.grad_clip:
