@@ -14,7 +14,10 @@ Presets (see also BENCHMARKS.md):
   the global path, +/-100 at the end; the paper's table rewards full speed at once and heading
   only slowly: after 6 minutes with it the robot still drove about 3x the path length near
   full speed and timed out), and 0.5 updates per environment step with 4 environments stepping
-  in a second process while the learner updates (sim and learner overlapped).
+  in a second process while the learner updates (sim and learner overlapped). It also adds a
+  penalty on the actor's pre-tanh outputs beyond +/-3 (``sat_penalty``): without it the random
+  warm-up left the actor on some seeds so deep in tanh saturation (pre-tanh about -16 for v)
+  that its gradient was exactly zero and the robot stood still for the rest of the run.
 """
 
 from __future__ import annotations
