@@ -14,7 +14,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from ugv_stack.policy.nets import Actor, Critic, saturation_penalty, soft_update
+from ugv_stack.policy.nets import Actor, Critic, policy_loss, soft_update
 
 
 @dataclass
@@ -102,10 +102,7 @@ class DDPG:
         if cfg.grad_clip:
             torch.nn.utils.clip_grad_norm_(self.critic.parameters(), cfg.grad_clip)
         self.critic_opt.step()
-        z = self.actor.net(obs)  # pre-tanh
-        actor_loss = -self.critic(obs, torch.tanh(z)).mean()
-        if cfg.sat_penalty:
-            actor_loss = actor_loss + cfg.sat_penalty * saturation_penalty(z, cfg.sat_bound)
+        actor_loss = policy_loss(self.actor, self.critic, obs, cfg.sat_penalty, cfg.sat_bound)
         self.actor_opt.zero_grad(set_to_none=True)
         actor_loss.backward()
         if cfg.grad_clip:

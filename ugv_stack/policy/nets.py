@@ -42,6 +42,19 @@ def saturation_penalty(z: torch.Tensor, bound: float) -> torch.Tensor:
     return torch.relu(z.abs() - bound).pow(2).mean()
 
 
+def policy_loss(
+    actor: Actor, critic: Critic, obs: torch.Tensor, sat_penalty: float, sat_bound: float
+) -> torch.Tensor:
+    """The deterministic policy-gradient loss -mean Q(obs, actor(obs)), plus ``sat_penalty``
+    times :func:`saturation_penalty` of the actor's pre-tanh outputs (0 = none); shared by TD3
+    and DDPG."""
+    z = actor.net(obs)  # pre-tanh
+    loss = -critic(obs, torch.tanh(z)).mean()
+    if sat_penalty:
+        loss = loss + sat_penalty * saturation_penalty(z, sat_bound)
+    return loss
+
+
 class Critic(nn.Module):
     """(obs, action) -> Q (B, 1)."""
 

@@ -29,7 +29,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from ugv_stack.policy.nets import Actor, Critic, saturation_penalty, soft_update
+from ugv_stack.policy.nets import Actor, Critic, policy_loss, soft_update
 
 
 @dataclass
@@ -134,10 +134,7 @@ class TD3:
         self.n_updates += 1
         out = {"critic_loss": critic_loss.item(), "q": q1.mean().item()}
         if self.n_updates % cfg.policy_delay == 0:
-            z = self.actor.net(obs)  # pre-tanh
-            actor_loss = -self.critic1(obs, torch.tanh(z)).mean()
-            if cfg.sat_penalty:
-                actor_loss = actor_loss + cfg.sat_penalty * saturation_penalty(z, cfg.sat_bound)
+            actor_loss = policy_loss(self.actor, self.critic1, obs, cfg.sat_penalty, cfg.sat_bound)
             self.actor_opt.zero_grad(set_to_none=True)
             actor_loss.backward()
             if cfg.grad_clip:
