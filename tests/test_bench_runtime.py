@@ -28,6 +28,9 @@ def test_bench_runtime_json_reports_every_stage_and_the_median_of_runs(tmp_path,
     assert 50 < out["ticks"] < 4078
     assert out["stages"]["odom_imu_us"]["n"] == out["ticks"]
     assert 0 < out["scan_ticks"]["n"] < out["ticks"]
+    for when in ("before", "after"):  # the machine's speed, next to the figures it explains
+        assert out["reference_ms"][when]["python_loop_ms"] > 0
+        assert out["reference_ms"][when]["numpy_5x5_ms"] > 0
 
 
 @pytest.mark.parametrize(

@@ -56,6 +56,8 @@ def test_bench_sim_json_keys(capsys):
     for mode in ("static", "dynamic"):
         assert res[mode]["steps_per_s"] > 0 and res[mode]["steps"] == 150
     assert res["lidar_scans_per_s"] > 0
+    assert set(res["reference_ms"]) == {"before", "after"}
+    assert res["reference_ms"]["after"]["python_loop_ms"] > 0
 
 
 def test_bad_arguments_are_one_line_errors(tmp_path, capsys):

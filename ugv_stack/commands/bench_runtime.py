@@ -79,6 +79,14 @@ def plot(out: dict, ticks_us: list, path) -> None:
     plt.close(fig)
 
 
+def _reference_line(ref: dict) -> str:
+    b, f = ref["before"], ref["after"]
+    return (
+        f"  machine reference (commands/machine.py): python loop {b['python_loop_ms']} -> "
+        f"{f['python_loop_ms']} ms, numpy 5x5 {b['numpy_5x5_ms']} -> {f['numpy_5x5_ms']} ms"
+    )
+
+
 def _pct(v, q):
     import numpy as np
 
@@ -165,7 +173,9 @@ def _run(a: argparse.Namespace) -> int:
 
         policy = OnnxPolicy(a.model or DEFAULT_MODEL)
     from sim.sil import run_mission
+    from ugv_stack.commands.machine import reference_ms
 
+    ref_before = reference_ms()
     runs, ticks_us = [], []
     for _ in range(a.runs):
         res = run_mission(fm, goals, policy, start=DEMO_START, seed=a.seed, record_stages=True)
@@ -178,6 +188,7 @@ def _run(a: argparse.Namespace) -> int:
         "policy": a.policy,
         "beams": 360,
         "python": platform.python_version(),
+        "reference_ms": {"before": ref_before, "after": reference_ms()},
     }
     if a.out:
         from pathlib import Path
@@ -203,6 +214,7 @@ def _run(a: argparse.Namespace) -> int:
         )
         for k, v in out["stages"].items():
             print(f"  {k:<14} p50 {v['p50_us']} us  p99 {v['p99_us']} us")
+        print(_reference_line(out["reference_ms"]))
         if a.out:
             print("wrote " + " and ".join(out["files"]))
     return 0

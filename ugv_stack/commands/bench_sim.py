@@ -79,7 +79,9 @@ def _bench(a: argparse.Namespace) -> int:
         raise UserError("--steps and --scans must be >= 1")
     from sim.lidar import LDS01
     from sim.world import PHYSICS_DT
+    from ugv_stack.commands.machine import reference_ms
 
+    ref_before = reference_ms()
     res = {
         "static": _env_rate("static", a.steps, a.seed),
         "dynamic": _env_rate("dynamic", a.steps, a.seed),
@@ -89,6 +91,7 @@ def _bench(a: argparse.Namespace) -> int:
         "physics_dt_s": PHYSICS_DT,
         "python": platform.python_version(),
         "machine": platform.machine(),
+        "reference_ms": {"before": ref_before, "after": reference_ms()},
     }
     if a.json:
         print(json.dumps(res))
@@ -101,4 +104,7 @@ def _bench(a: argparse.Namespace) -> int:
                 f"{m['episodes_ended']} episodes, reset {m['mean_reset_ms']} ms)"
             )
         print(f"lidar    {res['lidar_scans_per_s']:8.1f} scans/s ({res['beams']} beams)")
+        from ugv_stack.commands.bench_runtime import _reference_line
+
+        print(_reference_line(res["reference_ms"]))
     return 0
