@@ -162,6 +162,8 @@ def test_workers_reproduce_the_inline_run(both):
         (["--only", "3,x"], "--only"),
         (["--only", "-1"], "--only"),
         (["--only", ","], "no episode indices"),
+        (["--oracle-clearance", "0.8"], "only with --oracle"),
+        (["--oracle", "--oracle-clearance", "-1"], "--oracle-clearance"),
     ],
 )
 def test_bad_input_is_one_line_error(args, msg, capsys):
@@ -180,6 +182,23 @@ def test_oracle_judges_an_episode_the_robot_did_as_feasible():
     s = bench_sil.summarise([rec])
     assert s["oracle_feasible"] + s["oracle_infeasible"] == 1
     assert s["successes_the_oracle_calls_infeasible"] == 0
+
+
+def test_a_wider_oracle_clearance_is_never_more_permissive():
+    """The oracle keeping the supervisor's full margin (0.8 m) calls an episode possible only
+    if the default 0.5 m does, and never arrives sooner."""
+    from ugv_stack.policy.heuristic import HeadingPolicy
+
+    runs = {
+        c: bench_sil.run_episode(
+            1, 0, "dynamic", HeadingPolicy(), ("on",), oracle=True, oracle_clearance=c
+        )[0]
+        for c in (0.5, 0.8)
+    }
+    wide, narrow = runs[0.8], runs[0.5]
+    assert narrow["oracle_feasible"] or not wide["oracle_feasible"]
+    if wide["oracle_feasible"]:
+        assert wide["oracle_time_s"] >= narrow["oracle_time_s"]
 
 
 def test_only_reruns_chosen_episodes_and_draws_them(tmp_path, capsys):

@@ -63,6 +63,14 @@ def register(sub: argparse._SubParsersAction) -> None:
         "could any robot at 0.22 m/s, keeping 0.5 m from people while moving, have succeeded?",
     )
     p.add_argument(
+        "--oracle-clearance",
+        type=float,
+        default=None,
+        metavar="M",
+        help="with --oracle: the footprint-to-person distance [m] the oracle keeps while "
+        "moving (default 0.5; 0.8 = the supervisor's 0.5 plus its 0.3 m uncertainty cap)",
+    )
+    p.add_argument(
         "--only",
         default=None,
         metavar="I,J,...",
@@ -141,6 +149,7 @@ def run_episode(
     localise: bool = True,
     oracle: bool = False,
     picture_dir: str | None = None,
+    oracle_clearance: float | None = None,
 ) -> list:
     """One episode per condition, on the same field, task and world seed; one record each
     (with ``oracle``, each also says whether any robot could have succeeded; with
@@ -153,7 +162,9 @@ def run_episode(
     fm, task, field_seed, world_seed = episode_setup(seed, index)
     goal = Goal(f"ep{index}", task.goal[0], task.goal[1], crop_id=task.crop_id)
     start_line = _start_line_m(fm, task.start)
-    feasible, oracle_s = _oracle(fm, task, world_seed, mode, policy) if oracle else (None, None)
+    feasible, oracle_s = (
+        _oracle(fm, task, world_seed, mode, policy, oracle_clearance) if oracle else (None, None)
+    )
     records = []
     for cond in conditions:
         res = run_mission(
@@ -218,11 +229,14 @@ def run_episode(
     return records
 
 
-def _oracle(fm, task, world_seed: int, mode: str, policy) -> tuple[bool, float | None]:
+def _oracle(
+    fm, task, world_seed: int, mode: str, policy, clearance: float | None = None
+) -> tuple[bool, float | None]:
     """:func:`sim.oracle.reachable` on this episode: the walkers as the SIL world draws them
     for ``world_seed``, from the goal's start (after the SIL warm-up) for the runtime's time
-    limit on the path it plans. Returns (feasible, earliest arrival [s] or None)."""
-    from sim.oracle import reachable
+    limit on the path it plans, keeping ``clearance`` [m] from people while moving (None: the
+    oracle's default). Returns (feasible, earliest arrival [s] or None)."""
+    from sim.oracle import OracleConfig, reachable
     from sim.sil import WARMUP_S
     from ugv_stack.bridge.sim import SimRobot
     from ugv_stack.messages import Goal
@@ -238,8 +252,9 @@ def _oracle(fm, task, world_seed: int, mode: str, policy) -> tuple[bool, float |
     rt = Runtime(policy, fm, RuntimeConfig(localise=False))  # planning only: no map matcher
     path = rt.goal_path(task.start, Goal("oracle", task.goal[0], task.goal[1]))
     length = path_length(path) if path is not None else task.path_length_m
+    cfg = OracleConfig() if clearance is None else OracleConfig(moving_clear_m=clearance)
     res = reachable(
-        fm, (task.start.x, task.start.y), task.goal, walkers, rt.time_limit_s(length), WARMUP_S
+        fm, (task.start.x, task.start.y), task.goal, walkers, rt.time_limit_s(length), WARMUP_S, cfg
     )
     return res.feasible, res.time_s
 
@@ -272,8 +287,10 @@ def _worker(job: tuple) -> list:
 
 def _run_job(job: tuple, pol) -> list:
     """:func:`run_episode` for one of :func:`run_bench`'s jobs, with policy ``pol``."""
-    index, seed, mode, conditions, evade, localise, oracle, pictures = job
-    return run_episode(index, seed, mode, pol, conditions, evade, localise, oracle, pictures)
+    index, seed, mode, conditions, evade, localise, oracle, pictures, clearance = job
+    return run_episode(
+        index, seed, mode, pol, conditions, evade, localise, oracle, pictures, clearance
+    )
 
 
 # -- summaries ---------------------------------------------------------------------------------
@@ -476,6 +493,7 @@ def run_bench(
     oracle: bool = False,
     only: list[int] | None = None,
     picture_dir: str | None = None,
+    oracle_clearance: float | None = None,
 ) -> tuple[dict, list[dict]]:
     """Run the benchmark; returns (summary, per-episode records). ``only``: just these
     episode indices of the run (``episodes`` is then their count)."""
@@ -489,12 +507,22 @@ def run_bench(
         raise UserError(f"--episodes: must be > 0, got {episodes}")
     if workers <= 0:
         raise UserError(f"--workers: must be > 0, got {workers}")
+    if oracle_clearance is not None:
+        if not oracle:
+            raise UserError("--oracle-clearance: only with --oracle")
+        if not (math.isfinite(oracle_clearance) and 0.0 <= oracle_clearance <= 5.0):
+            raise UserError(
+                f"--oracle-clearance: must be between 0 and 5 m, got {oracle_clearance}"
+            )
     if policy == "heuristic" and model:
         raise UserError("--model: not used with --policy heuristic; give one or the other")
     pol = make_policy(policy, model)  # fail fast on a bad model, before starting workers
     conditions = CONDITIONS[supervisor]
     indices = list(only) if only is not None else list(range(episodes))
-    jobs = [(i, seed, mode, conditions, evade, localise, oracle, picture_dir) for i in indices]
+    jobs = [
+        (i, seed, mode, conditions, evade, localise, oracle, picture_dir, oracle_clearance)
+        for i in indices
+    ]
     records: list[dict] = []
     bar = None
     if progress:
@@ -538,6 +566,9 @@ def run_bench(
         "success_radius_m": SUCCESS_RADIUS_M,
         "evade": evade,
         "localise": localise,
+        "oracle_moving_clear_m": (
+            None if not oracle else (0.5 if oracle_clearance is None else oracle_clearance)
+        ),
         "conditions": {c: summarise(rs) for c, rs in by_cond.items()},
     }
     if len(conditions) == 2:
@@ -567,6 +598,7 @@ def _run(a: argparse.Namespace) -> int:
         evade=not a.no_evade,
         localise=not a.no_localise,
         oracle=a.oracle,
+        oracle_clearance=a.oracle_clearance,
         only=_parse_only(a.only),
         picture_dir=a.out if a.only is not None and a.out else None,
     )
