@@ -252,11 +252,18 @@ def _oracle(
     rt = Runtime(policy, fm, RuntimeConfig(localise=False))  # planning only: no map matcher
     path = rt.goal_path(task.start, Goal("oracle", task.goal[0], task.goal[1]))
     length = path_length(path) if path is not None else task.path_length_m
-    cfg = OracleConfig() if clearance is None else OracleConfig(moving_clear_m=clearance)
+    cfg = OracleConfig(moving_clear_m=_oracle_clearance(clearance))
     res = reachable(
         fm, (task.start.x, task.start.y), task.goal, walkers, rt.time_limit_s(length), WARMUP_S, cfg
     )
     return res.feasible, res.time_s
+
+
+def _oracle_clearance(clearance: float | None) -> float:
+    """The oracle's moving clearance [m]: ``clearance``, or its default when None."""
+    from sim.oracle import OracleConfig
+
+    return OracleConfig().moving_clear_m if clearance is None else float(clearance)
 
 
 def _below(x: float | None, limit: float) -> bool:
@@ -566,9 +573,7 @@ def run_bench(
         "success_radius_m": SUCCESS_RADIUS_M,
         "evade": evade,
         "localise": localise,
-        "oracle_moving_clear_m": (
-            None if not oracle else (0.5 if oracle_clearance is None else oracle_clearance)
-        ),
+        "oracle_moving_clear_m": None if not oracle else _oracle_clearance(oracle_clearance),
         "conditions": {c: summarise(rs) for c, rs in by_cond.items()},
     }
     if len(conditions) == 2:
