@@ -11,3 +11,12 @@ def test_reference_is_positive_and_tracks_a_slower_machine(monkeypatch):
     monkeypatch.setattr(machine, "_python_loop", lambda: real_loop() + 0.05)  # 50 ms slower
     slow = machine.reference_ms(repeats=3)
     assert slow["python_loop_ms"] >= 50.0
+
+
+def test_reference_line_shows_both_readings():
+    ref = {
+        "before": {"python_loop_ms": 12.5, "numpy_5x5_ms": 4.2},
+        "after": {"python_loop_ms": 13.0, "numpy_5x5_ms": 4.4},
+    }
+    line = machine.reference_line(ref)
+    assert "12.5 -> 13.0 ms" in line and "4.2 -> 4.4 ms" in line and "\n" not in line

@@ -79,14 +79,6 @@ def plot(out: dict, ticks_us: list, path) -> None:
     plt.close(fig)
 
 
-def _reference_line(ref: dict) -> str:
-    b, f = ref["before"], ref["after"]
-    return (
-        f"  machine reference (commands/machine.py): python loop {b['python_loop_ms']} -> "
-        f"{f['python_loop_ms']} ms, numpy 5x5 {b['numpy_5x5_ms']} -> {f['numpy_5x5_ms']} ms"
-    )
-
-
 def _pct(v, q):
     import numpy as np
 
@@ -173,7 +165,7 @@ def _run(a: argparse.Namespace) -> int:
 
         policy = OnnxPolicy(a.model or DEFAULT_MODEL)
     from sim.sil import run_mission
-    from ugv_stack.commands.machine import reference_ms
+    from ugv_stack.commands.machine import reference_line, reference_ms
 
     ref_before = reference_ms()
     runs, ticks_us = [], []
@@ -214,7 +206,7 @@ def _run(a: argparse.Namespace) -> int:
         )
         for k, v in out["stages"].items():
             print(f"  {k:<14} p50 {v['p50_us']} us  p99 {v['p99_us']} us")
-        print(_reference_line(out["reference_ms"]))
+        print(reference_line(out["reference_ms"]))
         if a.out:
             print("wrote " + " and ".join(out["files"]))
     return 0

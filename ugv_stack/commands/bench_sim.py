@@ -79,7 +79,7 @@ def _bench(a: argparse.Namespace) -> int:
         raise UserError("--steps and --scans must be >= 1")
     from sim.lidar import LDS01
     from sim.world import PHYSICS_DT
-    from ugv_stack.commands.machine import reference_ms
+    from ugv_stack.commands.machine import reference_line, reference_ms
 
     ref_before = reference_ms()
     res = {
@@ -104,7 +104,5 @@ def _bench(a: argparse.Namespace) -> int:
                 f"{m['episodes_ended']} episodes, reset {m['mean_reset_ms']} ms)"
             )
         print(f"lidar    {res['lidar_scans_per_s']:8.1f} scans/s ({res['beams']} beams)")
-        from ugv_stack.commands.bench_runtime import _reference_line
-
-        print(_reference_line(res["reference_ms"]))
+        print(reference_line(res["reference_ms"]))
     return 0

@@ -1,7 +1,7 @@
 """How fast this machine is right now: a fixed reference workload timed next to a benchmark.
 
 Timing figures on a shared virtual machine drift by several times between hours (the same
-code and ticks gave 1.8 ms and 7.4 ms tick p99 on different days here). A benchmark that
+code and ticks gave 1.8 ms and 7.4 ms tick p99 three hours apart on one day here). A benchmark that
 prints :func:`reference_ms` before and after its own work lets a reader tell a slower program
 from a slower machine: divide two figures by their reference times to compare them.
 """
@@ -39,3 +39,12 @@ def reference_ms(repeats: int = 5) -> dict[str, float]:
     loop = sorted(_python_loop() for _ in range(repeats))[repeats // 2]
     small = sorted(_numpy_small() for _ in range(repeats))[repeats // 2]
     return {"python_loop_ms": round(loop * 1e3, 2), "numpy_5x5_ms": round(small * 1e3, 2)}
+
+
+def reference_line(ref: dict) -> str:
+    """One line for a benchmark's table: ``ref`` = {"before": reference_ms(), "after": ...}."""
+    b, f = ref["before"], ref["after"]
+    return (
+        f"  machine reference (commands/machine.py): python loop {b['python_loop_ms']} -> "
+        f"{f['python_loop_ms']} ms, numpy 5x5 {b['numpy_5x5_ms']} -> {f['numpy_5x5_ms']} ms"
+    )
