@@ -228,3 +228,31 @@ def test_track_snapshots_do_not_alias_filter_state():
     snap.cov[:] = 99.0
     assert np.array_equal(tr._tracks[0].kf.x, x_before)
     assert tr.tracks()[0].position[0] != 99.0
+
+
+@pytest.mark.parametrize("dist", [0.5, 1.0, 2.0, 3.5])
+@pytest.mark.parametrize("bearing", [0.0, 1.2, -2.5])
+def test_detection_is_the_body_centre_not_the_centroid_of_its_near_face(dist, bearing):
+    """A 360-beam LiDAR sees a 0.25 m cylinder's near face; the centroid of those returns lies
+    about 0.2 m in front of its centre. The tracker's detection is the centre, for a LiDAR
+    mounted 0.032 m behind the axle (the TurtleBot3's) on a robot at an arbitrary pose."""
+    pose = Pose2D(1.0, -0.5, 0.7)
+    offset = (-0.032, 0.0)
+    c, s = np.cos(pose.yaw), np.sin(pose.yaw)
+    sensor = Pose2D(pose.x + c * offset[0], pose.y + s * offset[0], pose.yaw)
+    a = pose.yaw + bearing
+    person = np.array([sensor.x + dist * np.cos(a), sensor.y + dist * np.sin(a)])
+    scan = clean_scan(raycast([(*person, BODY_R)], sensor, range_max=8.0), origin=offset)
+    (det,) = PeopleTracker().detect(scan, pose)
+    assert np.hypot(*(det - person)) < 0.03
+    (centroid,) = PeopleTracker(body_radius=0.0).detect(scan, pose)
+    assert np.hypot(*(centroid - person)) > 0.15  # what the centroid alone would give
+    towards_sensor = (np.array([sensor.x, sensor.y]) - person) / dist
+    assert (centroid - person) @ towards_sensor > 0.15
+
+
+def test_body_radius_is_checked():
+    with pytest.raises(ValueError, match="body_radius"):
+        PeopleTracker(body_radius=-0.1)
+    with pytest.raises(ValueError, match="body_radius"):
+        PeopleTracker(body_radius=float("nan"))

@@ -8,7 +8,9 @@ Per scan (:meth:`PeopleTracker.update`):
    dropped, so what is left is moving or unknown;
 3. consecutive beams closer than CLUSTER_GAP_M join one cluster (the ends of a 360 deg scan
    wrap); clusters with fewer than MIN_POINTS points or wider than MAX_EXTENT_M (walls) are
-   dropped; a cluster's detection is its centroid;
+   dropped; a cluster's detection is the centre of a body of ``body_radius`` (the person
+   radius, 0.25 m) behind its nearest return, not its centroid, which a LiDAR puts about
+   0.2 m in front of a person's centre (:func:`cluster_bodies`);
 4. every track's constant-velocity Kalman filter (filterpy ``KalmanFilter``, state
    [x, y, vx, vy], H built here) is predicted to the scan stamp;
 5. detections are assigned to tracks by the Hungarian method
@@ -35,7 +37,7 @@ from filterpy.kalman import KalmanFilter
 from scipy.optimize import linear_sum_assignment
 from scipy.spatial import cKDTree
 
-from ugv_stack.field import FieldMap
+from ugv_stack.field import PERSON_RADIUS_M, FieldMap
 from ugv_stack.messages import Pose2D
 from ugv_stack.perception.ekf import small_inv
 from ugv_stack.perception.scan import CleanScan
@@ -47,7 +49,7 @@ MAX_RANGE_M = 8.0  # returns beyond this range are not clustered [m]
 STATIC_TOL_M = 0.18  # returns this close to a mapped obstacle's surface are that obstacle [m]
 STATIC_TOL_PER_M = 0.05  # ... plus this much per metre of range: a heading error of a few
 # degrees in the odometry pose shifts far returns off their mapped plant [m/m]
-MEAS_STD_M = 0.08  # centroid measurement noise (cluster centroid vs body centre) [m]
+MEAS_STD_M = 0.08  # detection noise (estimated vs true body centre) [m]
 ACCEL_STD = 1.5  # walking acceleration std: white-acceleration process noise [m/s^2]
 INIT_VEL_STD = 1.0  # velocity std of a new track [m/s]
 GATE_CHI2 = 9.21  # squared-Mahalanobis gate (chi-square 2 dof, 99 %)
@@ -156,14 +158,13 @@ def cluster_points(points: np.ndarray, gap: float = CLUSTER_GAP_M, wrap: bool = 
     return groups
 
 
-def cluster_stats(
-    points: np.ndarray, gap: float = CLUSTER_GAP_M, wrap: bool = True
+def _cluster_starts(
+    points: np.ndarray, gap: float, wrap: bool
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The clusters of :func:`cluster_points`, in the same order, without a Python loop:
-    (point count (m,), centroid (m, 2), bounding-box diagonal (m,)) per cluster."""
+    """``points`` rotated so that a cluster wrapping past the scan's end comes first, each
+    cluster's first index in them, and each cluster's point count (the order of
+    :func:`cluster_points`)."""
     n = len(points)
-    if n == 0:
-        return np.zeros(0, np.int64), np.zeros((0, 2)), np.zeros(0)
     dx = points[1:, 0] - points[:-1, 0]
     dy = points[1:, 1] - points[:-1, 1]
     cuts = np.flatnonzero(np.hypot(dx, dy) > gap) + 1
@@ -174,10 +175,54 @@ def cluster_stats(
         points = np.concatenate([points[shift:], points[:shift]])
         cuts = cuts[:-1] + (n - shift)
     starts = np.concatenate([[0], cuts])
-    counts = np.diff(np.append(starts, n))
+    return points, starts, np.diff(np.append(starts, n))
+
+
+def cluster_stats(
+    points: np.ndarray, gap: float = CLUSTER_GAP_M, wrap: bool = True
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The clusters of :func:`cluster_points`, in the same order, without a Python loop:
+    (point count (m,), centroid (m, 2), bounding-box diagonal (m,)) per cluster."""
+    if len(points) == 0:
+        return np.zeros(0, np.int64), np.zeros((0, 2)), np.zeros(0)
+    points, starts, counts = _cluster_starts(points, gap, wrap)
     sums = np.add.reduceat(points, starts, axis=0)
     ext = np.maximum.reduceat(points, starts, axis=0) - np.minimum.reduceat(points, starts, axis=0)
     return counts, sums / counts[:, None], np.hypot(ext[:, 0], ext[:, 1])
+
+
+def cluster_bodies(
+    points: np.ndarray,
+    origin: tuple[float, float],
+    body_radius: float,
+    gap: float = CLUSTER_GAP_M,
+    wrap: bool = True,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Like :func:`cluster_stats`, with each cluster's centroid replaced by the centre of a
+    round body of ``body_radius`` [m] whose near surface is the cluster's nearest return, as
+    seen from the sensor at ``origin`` (same frame as ``points``).
+
+    A LiDAR sees only the near face of a body, and its beams, even in bearing, crowd onto the
+    part facing it: the returns' centroid of a 0.25 m cylinder lies 0.20-0.24 m in front of
+    its centre at 0.4-4 m (0.8-0.95 of the radius). The centre is put ``body_radius`` behind
+    the nearest return along the sensor's line of sight to the centroid, so the nearest surface
+    of the supervisor's body model (a disk of that radius round the track) is where the
+    LiDAR saw it. With ``body_radius`` 0 this is the centroid.
+    """
+    counts, centroids, ext = cluster_stats(points, gap, wrap)
+    if body_radius <= 0.0 or len(counts) == 0:
+        return counts, centroids, ext
+    pts, starts, _ = _cluster_starts(points, gap, wrap)
+    ox, oy = float(origin[0]), float(origin[1])
+    ux, uy = centroids[:, 0] - ox, centroids[:, 1] - oy
+    norm = np.hypot(ux, uy)
+    norm[norm < 1e-9] = 1e-9
+    ux, uy = ux / norm, uy / norm
+    owner = np.repeat(np.arange(len(counts)), counts)
+    depth = (pts[:, 0] - ox) * ux[owner] + (pts[:, 1] - oy) * uy[owner]
+    front = np.minimum.reduceat(depth, starts) + body_radius
+    centres = np.column_stack([ox + front * ux, oy + front * uy])
+    return counts, centres, ext
 
 
 _full_circle_cache: dict[int, tuple[np.ndarray, bool]] = {}
@@ -357,6 +402,7 @@ class PeopleTracker:
         max_pos_std: float = MAX_POS_STD_M,
         meas_std: float = MEAS_STD_M,
         accel_std: float = ACCEL_STD,
+        body_radius: float = PERSON_RADIUS_M,
     ) -> None:
         for name, v in (
             ("static_tol", static_tol),
@@ -369,6 +415,10 @@ class PeopleTracker:
         ):
             if not (math.isfinite(v) and v > 0):
                 raise ValueError(f"PeopleTracker: {name} must be a finite number > 0, got {v!r}")
+        if not (math.isfinite(body_radius) and 0.0 <= body_radius <= max_extent):
+            raise ValueError(
+                f"PeopleTracker: body_radius must be in [0, max_extent], got {body_radius!r}"
+            )
         if min_points < 1 or confirm_hits < 1:
             raise ValueError("PeopleTracker: min_points and confirm_hits must be >= 1")
         self.field = field
@@ -381,6 +431,7 @@ class PeopleTracker:
         self.max_pos_std = max_pos_std
         self.meas_std = meas_std
         self.accel_std = accel_std
+        self.body_radius = body_radius
         self._tracks: list[_TrackState] = []
         self._ids = itertools.count(1)
         self._t = -math.inf
@@ -453,13 +504,19 @@ class PeopleTracker:
         return out
 
     def detect(self, clean: CleanScan, pose: Pose2D) -> np.ndarray:
-        """Cluster centroids (m, 2) [m] in the odom/field frame (mapped obstacles removed)."""
+        """Body centres (m, 2) [m] of the scan's clusters in the odom/field frame, mapped
+        obstacles removed (see :func:`cluster_bodies`; centroids when ``body_radius`` is 0)."""
         pts = self._world_points(clean, pose)
         pts = pts[~self._static_mask(pts, (pose.x, pose.y))]
         full = _spans_full_circle(clean.angles)
-        counts, centroids, extent = cluster_stats(pts, self.cluster_gap, wrap=bool(full))
+        c, s = math.cos(pose.yaw), math.sin(pose.yaw)
+        ox, oy = clean.origin
+        sensor = (pose.x + c * ox - s * oy, pose.y + s * ox + c * oy)
+        counts, centres, extent = cluster_bodies(
+            pts, sensor, self.body_radius, self.cluster_gap, wrap=bool(full)
+        )
         keep = (counts >= self.min_points) & ~(extent > self.max_extent)
-        return centroids[keep].reshape(-1, 2)
+        return centres[keep].reshape(-1, 2)
 
     # -- tracking --------------------------------------------------------------------
     def update(self, clean: CleanScan, pose: Pose2D, stamp: float) -> list[Track]:
