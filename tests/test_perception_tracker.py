@@ -12,6 +12,7 @@ from ugv_stack.perception.scan import clean_scan
 from ugv_stack.perception.tracker import (
     PeopleTracker,
     _NearestCentre,
+    cluster_bodies,
     cluster_points,
     cluster_stats,
 )
@@ -136,6 +137,11 @@ def test_cluster_stats_match_the_clusters(wrap):
         pts = np.column_stack([r * np.cos(ang), r * np.sin(ang)])
         groups = cluster_points(pts, 0.3, wrap=wrap)
         counts, centroids, extent = cluster_stats(pts, 0.3, wrap=wrap)
+        b_counts, centres, b_extent = cluster_bodies(pts, (0.0, 0.0), 0.25, 0.3, wrap=wrap)
+        assert np.array_equal(b_counts, counts) and np.allclose(b_extent, extent)
+        for g, c in zip(groups, centres, strict=True):  # 0.25 m behind the nearest return
+            depth = pts[g] @ (c / np.hypot(*c))
+            assert np.hypot(*c) == pytest.approx(depth.min() + 0.25, abs=1e-9)
         assert len(groups) == len(counts)
         for g, c, m, e in zip(groups, counts, centroids, extent, strict=True):
             p = pts[g]

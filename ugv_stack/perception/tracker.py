@@ -209,10 +209,12 @@ def cluster_bodies(
     of the supervisor's body model (a disk of that radius round the track) is where the
     LiDAR saw it. With ``body_radius`` 0 this is the centroid.
     """
-    counts, centroids, ext = cluster_stats(points, gap, wrap)
-    if body_radius <= 0.0 or len(counts) == 0:
-        return counts, centroids, ext
-    pts, starts, _ = _cluster_starts(points, gap, wrap)
+    if body_radius <= 0.0 or len(points) == 0:
+        return cluster_stats(points, gap, wrap)
+    pts, starts, counts = _cluster_starts(points, gap, wrap)
+    centroids = np.add.reduceat(pts, starts, axis=0) / counts[:, None]
+    ext = np.maximum.reduceat(pts, starts, axis=0) - np.minimum.reduceat(pts, starts, axis=0)
+    ext = np.hypot(ext[:, 0], ext[:, 1])
     ox, oy = float(origin[0]), float(origin[1])
     ux, uy = centroids[:, 0] - ox, centroids[:, 1] - oy
     norm = np.hypot(ux, uy)
