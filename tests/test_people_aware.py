@@ -122,6 +122,27 @@ def test_no_evasion_when_standing_still_is_safe():
     assert sup.decide(Twist(0.22, 2.0, NOW), inp, NOW).scale == 0.0
 
 
+def test_no_evasion_for_a_person_predicted_to_pass_clear_of_the_standing_robot():
+    """A person walks past on a line whose mean prediction leaves 0.2 m between body and
+    footprint: inside the 0.3 m uncertainty margin, but clear of the standing robot by more
+    than ``evade_below`` (-0.15 m), so the robot stands. With the margin's edge as the trigger
+    (``evade_below`` 0) it would drive off, closer to someone who was going to miss it."""
+    pose = Pose2D(0.0, 0.0, math.pi / 2)  # facing +y, away from the person's line
+    cfg = SafetyConfig()
+    lateral = cfg.footprint_radius + cfg.person_radius + 0.2
+    person = _walker((2.5, -lateral), (-1.0, 0.0), NOW)
+    sup = SafetySupervisor()
+    pred = sup.predict_people([person], NOW, cfg.evade_horizon)
+    stand, _ = sup.gap_from(pred, 0.0, 0.0, pose, cfg.evade_horizon)
+    assert cfg.evade_below < stand < 0.0  # inside the margin, but not predicted to hit
+    assert not sup.evades(0.22, 0.0, pose, pred)
+    eager = SafetySupervisor(SafetyConfig(evade_below=0.0))
+    assert eager.evades(0.22, 0.0, pose, eager.predict_people([person], NOW, cfg.evade_horizon))
+    # Walking straight at the robot's side instead, the same drive is an evasion.
+    hit = _walker((2.5, 0.0), (-1.0, 0.0), NOW)
+    assert sup.evades(0.22, 0.0, pose, sup.predict_people([hit], NOW, cfg.evade_horizon))
+
+
 def test_evade_config_is_checked():
     with pytest.raises(ValueError, match="evade_horizon"):
         SafetyConfig(evade_horizon=-1.0)

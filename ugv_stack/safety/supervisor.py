@@ -155,7 +155,9 @@ class SafetyConfig:
     walkway_prediction: bool = True  # also predict tracks along the map's walkways (corners)
     evade: bool = True  # allow evading a person predicted to walk into the standing robot
     evade_horizon: float = 3.0  # look-ahead for "a person walks into the standing robot" [s]
-    evade_below: float = 0.0  # standing-still gap [m] below which evasion is considered
+    evade_below: float = -0.15  # standing-still gap [m] below which evasion is considered: the
+    # mean prediction passes within 0.15 m of the footprint (0 would be the uncertainty margin's
+    # edge; a person predicted to miss the robot by 0.15-0.3 m is better let pass)
     evade_min_gap: float = -0.3  # predicted gap [m] an evading command must keep (>= -sigma cap:
     # the mean prediction stays contact-free)
     evade_gain: float = 0.1  # how much more gap [m] than standing still it must keep
