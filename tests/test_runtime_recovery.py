@@ -50,8 +50,10 @@ def test_walkway_mask_covers_people_lines_only():
 
 
 def test_robot_yields_before_a_walkway_while_a_person_is_near():
-    # Start east of the walkway, the goal on its far side: the path must cross x = 1 m.
-    s = SilSession(ARENA, Straight(), start=Pose2D(2.2, 2.0, math.pi), seed=3, mode="dynamic")
+    # Start east of the walkway, the goal on its far side: the path must cross x = 1 m. From
+    # 0.9 m east of the line the walkway is within the yield's look-ahead at once; from farther
+    # (2.2 m) the supervisor's person rule (1.16 m between centres) stops the robot first.
+    s = SilSession(ARENA, Straight(), start=Pose2D(1.9, 2.0, math.pi), seed=3, mode="dynamic")
     s.set_goal(Goal("g", 0.4, 2.0, "west"))
     yielded_outside = False
     for _ in range(400):
