@@ -189,8 +189,8 @@ def test_tracker_same_tracks_with_kd_tree_static_mask():
         people = [(5.0, 2.0 + 0.01 * k, BODY_R)]
         clean = clean_scan(raycast(circles + people, pose, stamp=t, range_max=8.0))
         assert np.array_equal(
-            a._static_mask(a._world_points(clean, pose), (pose.x, pose.y)),
-            b._static_mask(b._world_points(clean, pose), (pose.x, pose.y)),
+            a._static_mask(a._world_points(clean, pose)[0], (pose.x, pose.y)),
+            b._static_mask(b._world_points(clean, pose)[0], (pose.x, pose.y)),
         )
         ta, tb = a.update(clean, pose, t), b.update(clean, pose, t)
         assert [x.id for x in ta] == [x.id for x in tb]

@@ -1,9 +1,10 @@
 """How fast this machine is right now: a fixed reference workload timed next to a benchmark.
 
 Timing figures on a shared virtual machine drift by several times between hours (the same
-code and ticks gave 1.8 ms and 7.4 ms tick p99 three hours apart on one day here). A benchmark that
-prints :func:`reference_ms` before and after its own work lets a reader tell a slower program
-from a slower machine: divide two figures by their reference times to compare them.
+code and ticks gave 1.8 ms and 7.4 ms tick p99 three hours apart on one day here). A
+benchmark that prints :func:`reference_ms` before and after its own work lets a reader tell a
+slower program from a slower machine: divide two figures by their reference times to compare
+them.
 """
 
 from __future__ import annotations

@@ -186,9 +186,15 @@ def cluster_stats(
     if len(points) == 0:
         return np.zeros(0, np.int64), np.zeros((0, 2)), np.zeros(0)
     points, starts, counts = _cluster_starts(points, gap, wrap)
-    sums = np.add.reduceat(points, starts, axis=0)
+    return (counts, *_centroids_extents(points, starts, counts))
+
+
+def _centroids_extents(
+    points: np.ndarray, starts: np.ndarray, counts: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Centroid (m, 2) and bounding-box diagonal (m,) of the clusters of :func:`_cluster_starts`."""
     ext = np.maximum.reduceat(points, starts, axis=0) - np.minimum.reduceat(points, starts, axis=0)
-    return counts, sums / counts[:, None], np.hypot(ext[:, 0], ext[:, 1])
+    return np.add.reduceat(points, starts, axis=0) / counts[:, None], np.hypot(ext[:, 0], ext[:, 1])
 
 
 def cluster_bodies(
@@ -212,9 +218,7 @@ def cluster_bodies(
     if body_radius <= 0.0 or len(points) == 0:
         return cluster_stats(points, gap, wrap)
     pts, starts, counts = _cluster_starts(points, gap, wrap)
-    centroids = np.add.reduceat(pts, starts, axis=0) / counts[:, None]
-    ext = np.maximum.reduceat(pts, starts, axis=0) - np.minimum.reduceat(pts, starts, axis=0)
-    ext = np.hypot(ext[:, 0], ext[:, 1])
+    centroids, ext = _centroids_extents(pts, starts, counts)
     ox, oy = float(origin[0]), float(origin[1])
     ux, uy = centroids[:, 0] - ox, centroids[:, 1] - oy
     norm = np.hypot(ux, uy)
@@ -461,13 +465,18 @@ class PeopleTracker:
                 )
 
     # -- detection -------------------------------------------------------------------
-    def _world_points(self, clean: CleanScan, pose: Pose2D) -> np.ndarray:
+    def _world_points(
+        self, clean: CleanScan, pose: Pose2D
+    ) -> tuple[np.ndarray, tuple[float, float]]:
+        """The scan's returns within MAX_RANGE_M and the sensor's position, in the pose's frame."""
         r = clean.ranges[clean.valid & ~clean.free]  # the beams of clean.points(), in order
         p = clean.points()[np.isfinite(r) & (r <= MAX_RANGE_M)]  # robot frame
         c, s = math.cos(pose.yaw), math.sin(pose.yaw)
-        return np.column_stack(
+        ox, oy = clean.origin
+        pts = np.column_stack(
             [pose.x + c * p[:, 0] - s * p[:, 1], pose.y + s * p[:, 0] + c * p[:, 1]]
         )
+        return pts, (pose.x + c * ox - s * oy, pose.y + s * ox + c * oy)
 
     def _static_mask(
         self, pts: np.ndarray, origin: tuple[float, float] | None = None
@@ -508,12 +517,9 @@ class PeopleTracker:
     def detect(self, clean: CleanScan, pose: Pose2D) -> np.ndarray:
         """Body centres (m, 2) [m] of the scan's clusters in the odom/field frame, mapped
         obstacles removed (see :func:`cluster_bodies`; centroids when ``body_radius`` is 0)."""
-        pts = self._world_points(clean, pose)
+        pts, sensor = self._world_points(clean, pose)
         pts = pts[~self._static_mask(pts, (pose.x, pose.y))]
         full = _spans_full_circle(clean.angles)
-        c, s = math.cos(pose.yaw), math.sin(pose.yaw)
-        ox, oy = clean.origin
-        sensor = (pose.x + c * ox - s * oy, pose.y + s * ox + c * oy)
         counts, centres, extent = cluster_bodies(
             pts, sensor, self.body_radius, self.cluster_gap, wrap=bool(full)
         )
