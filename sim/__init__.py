@@ -1,6 +1,6 @@
 """The farm simulator: pybullet world, TurtleBot3 Burger, 2-D LiDAR and the Gymnasium env.
 
-Importing ``sim`` registers ``ugv/FarmNav-v1`` with Gymnasium (needs the ``sim`` extra:
+Importing ``sim`` registers ``ugv/FarmNav-v2`` with Gymnasium (needs the ``sim`` extra:
 ``pip install 'ugv-stack[sim]'``).
 """
 
@@ -13,7 +13,7 @@ except ModuleNotFoundError as e:  # pragma: no cover - depends on the install
         "the simulator needs the 'sim' extra: pip install 'ugv-stack[sim]'", name=e.name
     ) from e
 
-ENV_ID = "ugv/FarmNav-v1"
+ENV_ID = "ugv/FarmNav-v2"
 
 if ENV_ID not in _gym.registry:
     _gym.register(id=ENV_ID, entry_point="sim.env:FarmNavEnv")

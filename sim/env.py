@@ -1,11 +1,12 @@
-"""``ugv/FarmNav-v1``: drive a TurtleBot3 Burger to a diseased plant's spray point.
+"""``ugv/FarmNav-v2``: drive a TurtleBot3 Burger to a diseased plant's spray point.
 
 ## Description
 A pybullet crop field (``sim.world.FarmWorld``): fence, crop rows, stones and, in ``dynamic``
 mode, people walking the headlands and alleys who do not avoid the robot. Each episode picks a
-target plant and its spray point in the lane beside it; an A* path over the field map is the
-global plan and the policy is handed the local sub-goal ``lookahead_m`` along it (the spray point
-itself once within reach). Control runs at 10 Hz (0.1 s per step); the LiDAR scans at its rate
+target plant and its spray point in the lane beside it; the onboard runtime's global plan
+(``ugv_stack.global_planner``: A* that crosses people's walkways short instead of running along
+them) is the path, and the policy is handed the local sub-goal ``lookahead_m`` along it (the
+spray point itself once within reach). Control runs at 10 Hz (0.1 s per step); the LiDAR scans at its rate
 (5 Hz for the LDS-01, so a new scan every other step).
 
 ## Action Space
@@ -52,10 +53,14 @@ length, for curricula); ``lookahead_m``; ``subgoal_clearance_m`` (the sub-goal s
 sight on the planning grid, as the runtime's; 0 = the plain lookahead point); ``uneven_ground``;
 ``shield`` (apply the onboard
 safety supervisor to every action, as on the robot; adds the reward term ``shield``);
-``shield_people`` (also give it the true people as tracks); ``render_mode`` "rgb_array" (a
+``shield_people`` (also give it the true people as tracks); ``global_plan`` "runtime" (the
+runtime's walkway-aware path, v2) or "shortest" (the task's shortest path, v1); ``render_mode`` "rgb_array" (a
 top-down picture) or "human" (pybullet GUI).
 
 ## Version History
+* v2: the sub-goals follow the runtime's walkway-aware global plan, not the shortest path. The
+  shortest path runs along the headlands that people walk; the robot's runtime never drives
+  there, so v1 trained and scored the policy on encounters the robot avoids by planning.
 * v1: the sub-goal stays in line of sight (``subgoal_clearance_m``), as the runtime's does.
 * v0: first version.
 """
@@ -78,6 +83,7 @@ from sim.rewards import FAILURES, StepState, get_reward
 from sim.world import ContactEvent, FarmWorld
 from ugv_stack.field import FieldMap, load_field
 from ugv_stack.fieldgen import generate_field
+from ugv_stack.global_planner import GlobalPlanner
 from ugv_stack.messages import Pose2D, Scan, Twist
 from ugv_stack.perception.ekf import EstimatedState
 from ugv_stack.perception.scan import clean_scan, scan_sectors
@@ -102,6 +108,7 @@ CONTACT_OUTCOME = {"plant": "crop_contact", "person": "person_contact"}  # other
 OUTCOME_ORDER = ("person_contact", "crop_contact", "collision")  # most serious first
 DEFAULT_LAYOUT = ObservationLayout()
 FIELD_CACHE_SIZE = 64
+GLOBAL_PLANS = ("runtime", "shortest")  # the sub-goals' path: the runtime's plan, or v1's
 SHIELD_PENALTY = 0.5  # reward per step for a fully refused command when shield=True
 # Tracker-like noise on the people slots (layout.people_k > 0), measured on the onboard tracker
 # in SIL: position and velocity errors [m, m/s] (1 sigma) and the chance a person is missed.
@@ -131,12 +138,16 @@ class FarmNavEnv(gym.Env):
         render_mode: str | None = None,
         shield: bool = False,
         shield_people: bool = False,
+        global_plan: str = "runtime",
     ) -> None:
         if mode not in ("static", "dynamic"):
             raise ValueError(f"mode must be 'static' or 'dynamic', got {mode!r}")
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be one of {self.metadata['render_modes']}")
+        if global_plan not in GLOBAL_PLANS:
+            raise ValueError(f"global_plan must be one of {GLOBAL_PLANS}, got {global_plan!r}")
         self.mode = mode
+        self.global_plan = global_plan
         self.shield = bool(shield)
         self.shield_people = bool(shield_people)
         self._sup = None
@@ -167,6 +178,8 @@ class FarmNavEnv(gym.Env):
         )
         self.world: FarmWorld | None = None
         self._grids: dict[int, tuple[FieldMap, Grid]] = {}
+        self._planners: dict[int, GlobalPlanner] = {}
+        self._path: np.ndarray | None = None
         self._fields: dict[int, FieldMap] = {}
         self.field: FieldMap | None = None
         self.task: Task | None = None
@@ -214,7 +227,8 @@ class FarmNavEnv(gym.Env):
             if start_pose is not None or self._person_clearance(self.task.start) > 0.5:
                 break
             w.reset(self.task.start)
-        self._tracker = PathTracker(self.task.path, self.lookahead_m)
+        self._path = self._global_path(fm, self.task)
+        self._tracker = PathTracker(self._path, self.lookahead_m)
         self._d0 = self._tracker.remaining(self.task.start.x, self.task.start.y)
         self._d = self._d0
         self._steps = 0
@@ -417,10 +431,25 @@ class FarmNavEnv(gym.Env):
             self._grids[id(fm)] = entry
         return entry[1]
 
+    def _global_path(self, fm: FieldMap, task: Task) -> np.ndarray:
+        """The path the policy's sub-goals follow: the runtime's plan (``global_plan``
+        "runtime", falling back to the task's shortest path if it finds none) or the task's
+        shortest path ("shortest", v1)."""
+        if self.global_plan == "shortest":
+            return task.path
+        planner = self._planners.get(id(fm))
+        if planner is None or planner.field is not fm:
+            if len(self._planners) >= FIELD_CACHE_SIZE + 2:
+                self._planners.pop(next(iter(self._planners)))
+            planner = self._planners[id(fm)] = GlobalPlanner(fm)  # keeps fm alive
+        path = planner.plan((task.start.x, task.start.y), task.goal)
+        return task.path if path is None else path
+
     @property
     def global_path(self) -> np.ndarray | None:
-        """The episode's A* path (n, 2) [m] from the start to the spray point."""
-        return None if self.task is None else self.task.path
+        """The episode's global path (n, 2) [m] from the start to the spray point, the one its
+        sub-goals follow (see ``global_plan``)."""
+        return self._path
 
     @property
     def last_scan(self) -> Scan | None:
@@ -437,7 +466,7 @@ class FarmNavEnv(gym.Env):
             trajectory=np.array(self.trajectory),
             people=self.world.people_positions(),
             goal=self.task.goal,
-            global_path=self.task.path,
+            global_path=self._path,
         )
 
     def close(self) -> None:

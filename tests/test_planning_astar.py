@@ -71,7 +71,7 @@ def test_astar_matches_reference_on_random_grids(seed):
 
 
 def test_astar_optimal_and_identical_on_the_demo_field_with_walkways():
-    from ugv_stack.runtime import walkway_mask
+    from ugv_stack.global_planner import walkway_mask
 
     fm = load_field(DEMO_FIELD)
     grid = build_grid(fm, inflation=0.2)

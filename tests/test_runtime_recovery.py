@@ -6,10 +6,10 @@ import numpy as np
 from sim_fixtures import ARENA
 
 from sim.sil import SilSession
+from ugv_stack.global_planner import walkway_mask
 from ugv_stack.messages import Goal, Pose2D
 from ugv_stack.planning import build_grid
 from ugv_stack.policy.observation import DEFAULT_LAYOUT
-from ugv_stack.runtime import walkway_mask
 
 
 class Straight:

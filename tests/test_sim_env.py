@@ -1,4 +1,4 @@
-"""``ugv/FarmNav-v1``: Gymnasium contract, promised info keys, determinism, observation path."""
+"""``ugv/FarmNav-v2``: Gymnasium contract, promised info keys, determinism, observation path."""
 
 import math
 
@@ -139,3 +139,50 @@ def test_rgb_render(demo):
     img = env.render()
     assert img.ndim == 3 and img.shape[2] == 3 and img.dtype == np.uint8 and img.std() > 0
     env.close()
+
+
+def _walkway_share(planner, path) -> float:
+    """Share of a path's length [m] that lies in people's walkways (0.05 m samples)."""
+    seg = np.diff(path, axis=0)
+    lens = np.hypot(seg[:, 0], seg[:, 1])
+    pts = np.vstack(
+        [
+            path[i] + seg[i] * f
+            for i in range(len(seg))
+            for f in np.arange(0, 1, 0.05 / max(lens[i], 1e-9))
+        ]
+    )
+    return float(np.mean([planner.in_walkway(x, y) for x, y in pts]))
+
+
+def test_subgoals_follow_the_runtimes_plan_not_the_shortest_path(demo):
+    """v2: the path the sub-goals follow is the runtime's walkway-aware plan; on the demo field
+    (people on the headlands) it spends less of its length in walkways than the shortest path,
+    on average over episodes, and "shortest" restores v1's path."""
+    from ugv_stack.global_planner import GlobalPlanner
+    from ugv_stack.runtime import Runtime, RuntimeConfig
+
+    planner = GlobalPlanner(demo)
+    new, old = (
+        FarmNavEnv(mode="dynamic", field=demo),
+        FarmNavEnv(mode="dynamic", field=demo, global_plan="shortest"),
+    )
+    shares_new, shares_old = [], []
+    for seed in range(12):
+        new.reset(seed=seed)
+        old.reset(seed=seed)
+        t = new.task
+        assert np.allclose(old.global_path, old.task.path)
+        expect = planner.plan((t.start.x, t.start.y), t.goal)
+        assert np.allclose(new.global_path, expect)
+        assert np.hypot(*(new.global_path[-1] - np.asarray(t.goal))) < 1e-9
+        shares_new.append(_walkway_share(planner, new.global_path))
+        shares_old.append(_walkway_share(planner, old.global_path))
+    assert np.mean(shares_new) < np.mean(shares_old) - 0.1
+    # The same plan the onboard runtime makes for that start and goal.
+    rt = Runtime(lambda obs: (0.0, 0.0), demo, RuntimeConfig())
+    assert np.allclose(rt.planner.plan((t.start.x, t.start.y), t.goal), new.global_path)
+    new.close()
+    old.close()
+    with pytest.raises(ValueError, match="global_plan"):
+        FarmNavEnv(global_plan="straight")

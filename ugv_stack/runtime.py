@@ -40,6 +40,7 @@ from typing import Protocol
 import numpy as np
 
 from ugv_stack.field import FieldMap
+from ugv_stack.global_planner import GlobalPlanner, PlanConfig
 from ugv_stack.messages import Goal, GoalStatus, Imu, Odometry, Pose2D, Scan, Twist
 from ugv_stack.perception.ekf import EstimatedState, OdomEKF
 from ugv_stack.perception.localise import LocaliseConfig, MapMatcher, apply_step
@@ -48,8 +49,6 @@ from ugv_stack.perception.tracker import PeopleTracker
 from ugv_stack.planning import (
     LOS_CLEARANCE_M,
     Grid,
-    astar,
-    build_grid,
     lookahead_point,
     path_length,
     subgoal_in_sight,
@@ -107,15 +106,14 @@ class RuntimeConfig:
     scan_far_is_free: bool = False  # returns beyond the driver's range_max count as free
     use_supervisor: bool = True  # False only for benchmarks (side by side)
     odom_lost_s: float = 2.0  # an active goal fails "no_odometry" after this long without [s]
-    walkway_half_width_m: float = 0.55  # people's walking lines from the map, +/- this [m]
-    walkway_cost: float = 3.0  # extra A* cost per walkway cell (cross them short)
+    walkway_half_width_m: float = PlanConfig.walkway_half_width_m  # global plan (PlanConfig):
+    walkway_cost: float = PlanConfig.walkway_cost  # walkways +/- this [m] cost this per cell
     yield_radius_m: float = 3.5  # hold before entering a walkway with a person this close [m]
     yield_lookahead_m: float = 0.7  # how far ahead along the path a walkway entry counts [m]
     yield_horizon_s: float = 6.0  # ... and only while a person is predicted to reach the
     yield_cross_m: float = 2.0  # next this much of the path (the crossing) within the horizon
     yield_clear_m: float = 1.0  # (closer than this) [s, m, m]; horizon 0 = radius rule only
-    plan_inflation_m: float = 0.20  # global path keeps the robot centre this far from surfaces:
-    # the supervisor refuses less than footprint 0.105 + clearance 0.05 m, so plan wider [m]
+    plan_inflation_m: float = PlanConfig.inflation_m  # the global path's inflation [m]
     recovery_after_s: float = 2.0  # stopped this long by an obstacle rule -> recovery [s]
     recovery_backup_s: float = 2.0  # recovery: back up this long ... [s]
     recovery_backup_mps: float = 0.06  # ... at this speed [m/s]
@@ -161,16 +159,6 @@ class TickOutput:
     events: list[Event] = field(default_factory=list)  # interventions that began this tick
 
 
-def walkway_mask(fm: FieldMap, grid: Grid, half_width: float) -> np.ndarray:
-    """Grid cells within ``half_width`` [m] of any person's walking line in the field map."""
-    nx, ny = grid.free.shape
-    xs = (np.arange(nx) + 0.5) * grid.resolution
-    ys = (np.arange(ny) + 0.5) * grid.resolution
-    gx, gy = np.meshgrid(xs, ys, indexing="ij")
-    d = Walkways(fm.people).distance(np.column_stack([gx.ravel(), gy.ravel()]))
-    return (d < half_width).reshape(nx, ny)
-
-
 class Runtime:
     """The onboard loop; see the module docstring."""
 
@@ -192,9 +180,16 @@ class Runtime:
         )
         self.map_from_odom = map_from_odom
         self.clock = clock  # only for measuring the loop's own duration
-        self.grid: Grid = build_grid(field_map, inflation=config.plan_inflation_m)
-        self.walkway = walkway_mask(field_map, self.grid, config.walkway_half_width_m)
-        self._path_cost = np.where(self.walkway, config.walkway_cost, 0.0)
+        self.planner = GlobalPlanner(
+            field_map,
+            PlanConfig(
+                inflation_m=config.plan_inflation_m,
+                walkway_half_width_m=config.walkway_half_width_m,
+                walkway_cost=config.walkway_cost,
+                goal_tolerance_m=config.goal_tolerance_m,
+            ),
+        )
+        self.grid: Grid = self.planner.grid
         self.yields = 0  # ticks spent yielding at a walkway
         self.recoveries = 0  # recovery manoeuvres (back up, turn) started
         self.evasions = 0  # ticks spent evading a person (supervisor ``evade`` rule)
@@ -367,26 +362,15 @@ class Runtime:
     def goal_path(self, pose: Pose2D, goal: Goal) -> np.ndarray | None:
         """The global path (n, 2) [m, field frame] from ``pose`` that ends at ``goal``, as
         :meth:`set_goal` plans it; None when there is none."""
-        path = self._plan(pose, goal)
-        if (
-            path is not None
-            and np.hypot(*(path[-1] - [goal.x, goal.y])) > self.cfg.goal_tolerance_m
-        ):
-            path = np.vstack([path, [goal.x, goal.y]])
-        return path
+        return self.planner.plan((pose.x, pose.y), (goal.x, goal.y))
 
     def time_limit_s(self, path_length_m: float) -> float:
         """A goal's time limit [s] for a global path of ``path_length_m`` [m]: three times the
         time at top speed plus ``time_limit_slack_s``."""
         return 3.0 * path_length_m / self.layout.v_max + self.cfg.time_limit_slack_s
 
-    def _plan(self, pose: Pose2D, goal: Goal) -> np.ndarray | None:
-        return astar(
-            self.grid, (pose.x, pose.y), (goal.x, goal.y), snap_m=0.3, extra_cost=self._path_cost
-        )
-
     def _in_walkway(self, x: float, y: float) -> bool:
-        return bool(self.walkway[self.grid.cell(x, y)])
+        return self.planner.in_walkway(x, y)
 
     def _must_yield(self, pose: Pose2D, g: GoalProgress, tracks, now: float) -> bool:
         """Hold outside a people's walkway (do not stop in it) while a tracked person is within
@@ -532,7 +516,7 @@ class Runtime:
             t = self.clock()
             d_path = np.min(np.hypot(g.path[:, 0] - pose.x, g.path[:, 1] - pose.y))
             if d_path > self.cfg.replan_m:
-                new = self._plan(pose, g.goal)
+                new = self.goal_path(pose, g.goal)
                 if new is not None:
                     g.path, g.progress = new, 0
             carrot, g.progress = lookahead_point(

@@ -1,6 +1,6 @@
 """``ugv-stack bench sim``: control steps per second of the FarmNav env, and LiDAR scans per second.
 
-One process, one core: random actions in ``ugv/FarmNav-v1`` (a new generated field per episode,
+One process, one core: random actions in ``ugv/FarmNav-v2`` (a new generated field per episode,
 the full 360-beam LDS-01 scan at 5 Hz, 0.1 s control steps), static and dynamic mode; the time
 includes episode resets (field generation, planning, world rebuild), as training sees it.
 """
