@@ -151,3 +151,27 @@ def test_lookahead_point_matches_the_segment_walk():
         pos, la, prog = tuple(rng.normal(0, 1, 2)), float(rng.uniform(0, 4)), int(rng.integers(n))
         (a, ka), (b, kb) = lookahead_point(path, pos, la, prog), reference(path, pos, la, prog)
         assert ka == kb and np.allclose(a, b, rtol=0, atol=1e-12)
+
+
+def test_global_planner_is_walkway_aware_astar_that_ends_at_the_goal():
+    """GlobalPlanner = A* on the 0.20 m grid with the walkway cost, plus the goal itself as the
+    last vertex when the grid path stops short of it; a field without people has no walkway."""
+    from dataclasses import replace
+
+    from ugv_stack.global_planner import GlobalPlanner, PlanConfig, walkway_mask
+
+    fm = load_field(DEMO_FIELD)
+    cfg = PlanConfig()
+    planner = GlobalPlanner(fm, cfg)
+    grid = build_grid(fm, inflation=cfg.inflation_m)
+    extra = np.where(walkway_mask(fm, grid, cfg.walkway_half_width_m), cfg.walkway_cost, 0.0)
+    a, b = (1.0, 0.6), (2.73, 2.8)  # a headland start, a spray point between two rows
+    ref = astar(grid, a, b, snap_m=cfg.snap_m, extra_cost=extra)
+    got = planner.plan(a, b)
+    assert np.array_equal(got[: len(ref)], ref)
+    assert np.hypot(*(got[-1] - np.asarray(b))) <= cfg.goal_tolerance_m
+    assert len(got) in (len(ref), len(ref) + 1)
+    assert planner.in_walkway(*a) and not planner.in_walkway(*b)
+    bare = GlobalPlanner(replace(fm, people=[]), cfg)
+    assert not bare.walkway.any()
+    assert planner.plan(a, (-5.0, -5.0)) is None  # outside the field: no path

@@ -57,7 +57,9 @@ class GlobalPlanner:
 
     def plan(self, start: tuple[float, float], goal: tuple[float, float]) -> np.ndarray | None:
         """The path (n, 2) [m, field frame] from ``start`` that ends at ``goal``; None when
-        there is none."""
+        there is none (also for a start or goal outside the field)."""
+        if not (self.field.inside(*start) and self.field.inside(*goal)):
+            return None
         path = astar(self.grid, start, goal, snap_m=self.config.snap_m, extra_cost=self._cost)
         if path is not None and np.hypot(*(path[-1] - np.asarray(goal, dtype=float))) > (
             self.config.goal_tolerance_m
