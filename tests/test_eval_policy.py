@@ -125,6 +125,7 @@ def test_evaluate_a_real_model_three_episodes(model):
     r = evaluate(spec, progress=False)
     assert set(KEYS) <= set(r)
     assert r["episodes"] == 3 and r["mode"] == "dynamic" and r["model"] == str(model)
+    assert r["environment"] == "ugv/FarmNav-v2"
     assert sum(r[k] for k in RATES) == pytest.approx(1.0)
     for k in RATES:
         assert r[k] * 3 == pytest.approx(round(r[k] * 3))  # whole episodes

@@ -132,6 +132,13 @@ def evaluate(spec: EvalSpec, progress: bool = True) -> dict:
     return summarise(records, spec)
 
 
+def _env_id(global_plan: str) -> str:
+    """The environment's id and version the episodes ran in (v1 = the shortest-path plan)."""
+    from sim import ENV_ID
+
+    return ENV_ID if global_plan == "runtime" else ENV_ID.rsplit("-v", 1)[0] + "-v1"
+
+
 def _finite_or_none(v: float) -> float | None:
     """JSON has no Infinity: no person seen (static mode) is None."""
     return float(v) if math.isfinite(v) else None
@@ -166,6 +173,7 @@ def summarise(records: list[dict], spec: EvalSpec | None = None) -> dict:
                 "field": spec.field or "generated (eval pool)",
                 "seed": spec.seed,
                 "shield": bool((spec.env_kwargs or {}).get("shield", False)),
+                "environment": _env_id((spec.env_kwargs or {}).get("global_plan", "runtime")),
             }
         )
     return res
