@@ -6,8 +6,8 @@ mode, people walking the headlands and alleys who do not avoid the robot. Each e
 target plant and its spray point in the lane beside it; the onboard runtime's global plan
 (``ugv_stack.global_planner``: A* that crosses people's walkways short instead of running along
 them) is the path, and the policy is handed the local sub-goal ``lookahead_m`` along it (the
-spray point itself once within reach). Control runs at 10 Hz (0.1 s per step); the LiDAR scans at its rate
-(5 Hz for the LDS-01, so a new scan every other step).
+spray point itself once within reach). Control runs at 10 Hz (0.1 s per step); the LiDAR scans
+at its rate (5 Hz for the LDS-01, so a new scan every other step).
 
 ## Action Space
 ``Box(-1, 1, (2,), float32)``: a0 -> v = (a0 + 1) / 2 * 0.22 m/s, a1 -> w = a1 * 2.0 rad/s
@@ -54,8 +54,8 @@ sight on the planning grid, as the runtime's; 0 = the plain lookahead point); ``
 ``shield`` (apply the onboard
 safety supervisor to every action, as on the robot; adds the reward term ``shield``);
 ``shield_people`` (also give it the true people as tracks); ``global_plan`` "runtime" (the
-runtime's walkway-aware path, v2) or "shortest" (the task's shortest path, v1); ``render_mode`` "rgb_array" (a
-top-down picture) or "human" (pybullet GUI).
+runtime's walkway-aware path, v2) or "shortest" (the task's shortest path, v1); ``render_mode``
+"rgb_array" (a top-down picture) or "human" (pybullet GUI).
 
 ## Version History
 * v2: the sub-goals follow the runtime's walkway-aware global plan, not the shortest path. The
@@ -177,8 +177,9 @@ class FarmNavEnv(gym.Env):
             low.astype(np.float32), high.astype(np.float32), dtype=np.float32
         )
         self.world: FarmWorld | None = None
-        self._grids: dict[int, tuple[FieldMap, Grid]] = {}
-        self._planners: dict[int, GlobalPlanner] = {}
+        # Per field (by id; the entry keeps the field alive): its grid and, once asked for, the
+        # runtime's planner on the same clearance.
+        self._grids: dict[int, list] = {}
         self._path: np.ndarray | None = None
         self._fields: dict[int, FieldMap] = {}
         self.field: FieldMap | None = None
@@ -422,14 +423,25 @@ class FarmNavEnv(gym.Env):
             self._fields[fseed] = fm
         return fm
 
-    def _grid(self, fm: FieldMap) -> Grid:
+    def _field_entry(self, fm: FieldMap) -> list:
+        """``[fm, grid, planner or None]`` for ``fm``, cached (keeps fm alive, so its id stays
+        unique)."""
         entry = self._grids.get(id(fm))
         if entry is None or entry[0] is not fm:
             if len(self._grids) >= FIELD_CACHE_SIZE + 2:
                 self._grids.pop(next(iter(self._grids)))
-            entry = (fm, build_grid(fm))  # keeps fm alive, so its id stays unique
+            entry = [fm, build_grid(fm), None]
             self._grids[id(fm)] = entry
-        return entry[1]
+        return entry
+
+    def _grid(self, fm: FieldMap) -> Grid:
+        return self._field_entry(fm)[1]
+
+    def _planner(self, fm: FieldMap) -> GlobalPlanner:
+        entry = self._field_entry(fm)
+        if entry[2] is None:
+            entry[2] = GlobalPlanner(fm, grid=entry[1])
+        return entry[2]
 
     def _global_path(self, fm: FieldMap, task: Task) -> np.ndarray:
         """The path the policy's sub-goals follow: the runtime's plan (``global_plan``
@@ -437,12 +449,7 @@ class FarmNavEnv(gym.Env):
         shortest path ("shortest", v1)."""
         if self.global_plan == "shortest":
             return task.path
-        planner = self._planners.get(id(fm))
-        if planner is None or planner.field is not fm:
-            if len(self._planners) >= FIELD_CACHE_SIZE + 2:
-                self._planners.pop(next(iter(self._planners)))
-            planner = self._planners[id(fm)] = GlobalPlanner(fm)  # keeps fm alive
-        path = planner.plan((task.start.x, task.start.y), task.goal)
+        path = self._planner(fm).plan((task.start.x, task.start.y), task.goal)
         return task.path if path is None else path
 
     @property

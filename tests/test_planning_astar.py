@@ -164,6 +164,11 @@ def test_global_planner_is_walkway_aware_astar_that_ends_at_the_goal():
     cfg = PlanConfig()
     planner = GlobalPlanner(fm, cfg)
     grid = build_grid(fm, inflation=cfg.inflation_m)
+    shared = build_grid(fm).inflated(cfg.inflation_m)  # another grid's clearance, reused
+    assert np.array_equal(shared.free, grid.free) and np.array_equal(
+        shared.clearance, grid.clearance
+    )
+    assert np.array_equal(GlobalPlanner(fm, cfg, grid=build_grid(fm)).grid.free, grid.free)
     extra = np.where(walkway_mask(fm, grid, cfg.walkway_half_width_m), cfg.walkway_cost, 0.0)
     a, b = (1.0, 0.6), (2.73, 2.8)  # a headland start, a spray point between two rows
     ref = astar(grid, a, b, snap_m=cfg.snap_m, extra_cost=extra)

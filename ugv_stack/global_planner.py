@@ -43,12 +43,25 @@ def walkway_mask(fm: FieldMap, grid: Grid, half_width: float) -> np.ndarray:
 
 
 class GlobalPlanner:
-    """Walkway-aware A* over one field map (grid and walkway mask built once)."""
+    """Walkway-aware A* over one field map (grid and walkway mask built once).
 
-    def __init__(self, fm: FieldMap, config: PlanConfig = PlanConfig()) -> None:  # noqa: B008
+    ``grid``: an existing grid of ``fm`` (any inflation) whose clearance to reuse, instead of
+    computing it again.
+    """
+
+    def __init__(
+        self,
+        fm: FieldMap,
+        config: PlanConfig = PlanConfig(),  # noqa: B008 - frozen dataclass
+        grid: Grid | None = None,
+    ) -> None:
         self.field = fm
         self.config = config
-        self.grid: Grid = build_grid(fm, inflation=config.inflation_m)
+        self.grid: Grid = (
+            build_grid(fm, inflation=config.inflation_m)
+            if grid is None
+            else grid.inflated(config.inflation_m)
+        )
         self.walkway = walkway_mask(fm, self.grid, config.walkway_half_width_m)
         self._cost = np.where(self.walkway, config.walkway_cost, 0.0)
 

@@ -47,6 +47,11 @@ class Grid:
     def center(self, i: int, j: int) -> tuple[float, float]:
         return ((i + 0.5) * self.resolution, (j + 0.5) * self.resolution)
 
+    def inflated(self, inflation: float) -> Grid:
+        """This grid with ``free`` recomputed for ``inflation`` [m] (the clearance is shared):
+        equal to :func:`build_grid` of the same field with that inflation, without redoing it."""
+        return Grid(self.clearance >= inflation, self.clearance, self.resolution)
+
 
 def build_grid(
     fm: FieldMap, resolution: float = RESOLUTION_M, inflation: float = INFLATION_M
