@@ -78,8 +78,9 @@ import numpy as np
 
 from sim.goals import PathTracker, Task, sample_task
 from sim.lidar import LDS01, LidarConfig
+from sim.people import predicted_clearance
 from sim.randomization import DomainRandomization
-from sim.rewards import FAILURES, StepState, get_reward
+from sim.rewards import ANTICIPATE_S, FAILURES, StepState, get_reward
 from sim.world import ContactEvent, FarmWorld
 from ugv_stack.field import FieldMap, load_field
 from ugv_stack.fieldgen import generate_field
@@ -289,6 +290,7 @@ class FarmNavEnv(gym.Env):
             min_range=info["_min_range_now"],
             outcome=outcome,
             person_clearance=self._person_clearance(pose),
+            predicted_person_clearance=self._predicted_clearance(pose, v, w_cmd),
         )
         terms = self._reward(state)
         if self.shield:
@@ -413,6 +415,20 @@ class FarmNavEnv(gym.Env):
         q = self.world.people_positions()
         d = np.hypot(q[:, 0] - pose.x, q[:, 1] - pose.y) - self.world.walkers.radii
         return float(d.min())
+
+    def _predicted_clearance(self, pose: Pose2D, v: float, w: float) -> float:
+        """:func:`sim.people.predicted_clearance` for the true people now [m] (inf without)."""
+        if self.world is None or not len(self.world.walkers):
+            return math.inf
+        wd = self.world
+        return predicted_clearance(
+            (pose.x, pose.y, pose.yaw),
+            (v, w),
+            wd.people_positions(),
+            wd.people_velocities(),
+            wd.walkers.radii,
+            ANTICIPATE_S,
+        )
 
     def _generated(self, fseed: int) -> FieldMap:
         fm = self._fields.get(fseed)

@@ -6,6 +6,7 @@ starting ``phase`` metres along the path; they ignore the robot (the worst case)
 
 from __future__ import annotations
 
+import math
 from bisect import bisect_right
 from collections.abc import Sequence
 
@@ -84,3 +85,38 @@ class Walkers:
             d = np.hypot(q[:, 0] - xy[0], q[:, 1] - xy[1]) - self.radii
             best = min(best, float(d.min()))
         return best
+
+
+def predicted_clearance(
+    pose: tuple[float, float, float],
+    twist: tuple[float, float],
+    positions: np.ndarray,
+    velocities: np.ndarray,
+    radii: np.ndarray,
+    horizon_s: float = 2.0,
+    dt: float = 0.1,
+) -> float:
+    """Smallest distance [m] from the robot's centre to any person's body surface over the next
+    ``horizon_s`` [s], both moving on as now: the robot on the arc of ``twist`` (v [m/s], w
+    [rad/s]) from ``pose`` (x, y, yaw), people in a straight line at ``velocities`` [m/s].
+
+    This is what a tracker-based observation can predict (constant velocity), unlike the
+    walkers' true future, which turns at waypoints no sensor sees. Inf without people.
+    """
+    pos = np.asarray(positions, dtype=np.float64).reshape(-1, 2)
+    if not len(pos):
+        return float("inf")
+    vel = np.asarray(velocities, dtype=np.float64).reshape(-1, 2)
+    t = np.arange(0.0, horizon_s + 1e-9, dt)
+    x0, y0, yaw = pose
+    v, w = twist
+    if abs(w) < 1e-6:
+        rx = x0 + v * t * math.cos(yaw)
+        ry = y0 + v * t * math.sin(yaw)
+    else:
+        rx = x0 + v / w * (np.sin(yaw + w * t) - math.sin(yaw))
+        ry = y0 - v / w * (np.cos(yaw + w * t) - math.cos(yaw))
+    px = pos[:, :1] + vel[:, :1] * t  # (k, T)
+    py = pos[:, 1:] + vel[:, 1:] * t
+    d = np.hypot(px - rx, py - ry) - np.asarray(radii, dtype=np.float64).reshape(-1, 1)
+    return float(d.min())

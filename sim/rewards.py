@@ -20,6 +20,13 @@ gentle clearance and turning penalties, up to -0.5 per step closer than 0.6 m to
 (dynamic mode; a contact still ends the episode at -100), -0.1 per step (so standing still until the time limit
 costs about as much as a crash: without it a run here settled on not moving), +100 / -100 at
 the end.
+
+``anticipate`` is ``progress`` plus a look-ahead on people (dynamic mode): up to -0.5 per step
+when the robot, carrying on with this step's command, and the nearest person, walking on in a
+straight line, would come closer than 0.5 m (centre to body surface) within the next 2 s. The
+contact penalty only arrives when it is too late to get out of the way of a person walking up to
+five times the robot's speed; this term prices the command that leads there, and it uses only
+what the policy's people slots show (position and velocity now).
 """
 
 from __future__ import annotations
@@ -30,6 +37,8 @@ from dataclasses import dataclass
 
 FAILURES = ("collision", "crop_contact", "person_contact")
 PERSON_SHAPING_M = 0.6  # ``progress``: closer than this to a person costs up to 0.5 per step
+ANTICIPATE_M = 0.5  # ``anticipate``: predicted clearance below this costs up to 0.5 per step
+ANTICIPATE_S = 2.0  # ``anticipate``: look-ahead horizon [s]
 
 
 @dataclass(frozen=True)
@@ -50,6 +59,8 @@ class StepState:
     min_range: float
     outcome: str | None
     person_clearance: float = math.inf  # robot centre to the nearest person's surface [m]
+    # the same over the next ANTICIPATE_S, robot on this step's command, people straight on [m]
+    predicted_person_clearance: float = math.inf
 
 
 def paper(s: StepState) -> dict[str, float]:
@@ -80,9 +91,18 @@ def progress(s: StepState) -> dict[str, float]:
     }
 
 
+def anticipate(s: StepState) -> dict[str, float]:
+    """``progress`` plus a price on commands that lead into a person's way (module docstring)."""
+    terms = progress(s)
+    gap = max(0.0, ANTICIPATE_M - s.predicted_person_clearance)
+    terms["anticipate"] = -0.5 * gap / ANTICIPATE_M
+    return terms
+
+
 REWARDS: dict[str, Callable[[StepState], dict[str, float]]] = {
     "paper": paper,
     "progress": progress,
+    "anticipate": anticipate,
 }
 
 

@@ -8,7 +8,8 @@ from sim_fixtures import ARENA
 
 from sim.env import FarmNavEnv
 from sim.lidar import LidarConfig
-from sim.rewards import REWARDS, StepState, get_reward, paper
+from sim.people import predicted_clearance
+from sim.rewards import ANTICIPATE_M, REWARDS, StepState, anticipate, get_reward, paper, progress
 
 
 def _state(**kw):
@@ -85,3 +86,59 @@ def test_obstacle_term_below_0_22_m():
     assert info["reward_terms"]["obstacle"] == -20.0
     assert obs[:40].min() < 0.22 / 3.5
     env.close()
+
+
+def test_predicted_clearance_follows_the_arc_and_straight_walkers():
+    radii = np.array([0.2])
+    # A person 2 m ahead walking at the robot at 0.5 m/s; the robot drives at 0.2 m/s:
+    # they meet after 2 / 0.7 s, beyond a 2 s horizon: 2 - 0.7 * 2 - 0.2 = 0.4 m left.
+    d = predicted_clearance((0.0, 0.0, 0.0), (0.2, 0.0), [[2.0, 0.0]], [[-0.5, 0.0]], radii)
+    assert math.isclose(d, 0.4, abs_tol=1e-9)
+    # Turning away on a quarter circle of radius 0.1 m keeps the robot near the start.
+    d_turn = predicted_clearance(
+        (0.0, 0.0, 0.0), (0.1, 1.0), [[2.0, 0.0]], [[-0.5, 0.0]], radii, horizon_s=1.0
+    )
+    x, y = 0.1 * math.sin(1.0), 0.1 * (1 - math.cos(1.0))
+    assert math.isclose(d_turn, math.hypot(1.5 - x, y) - 0.2, abs_tol=1e-9)
+    # A person crossing the robot's way from the side meets it; one walking away does not.
+    cross = predicted_clearance((0.0, 0.0, 0.0), (0.2, 0.0), [[0.3, -1.0]], [[0.0, 1.0]], radii)
+    away = predicted_clearance((0.0, 0.0, 0.0), (0.2, 0.0), [[0.3, -1.0]], [[0.0, -1.0]], radii)
+    assert cross < 0.0 < 0.8 < away
+    assert predicted_clearance((0, 0, 0), (0.2, 0.0), np.zeros((0, 2)), np.zeros((0, 2)), []) == (
+        math.inf
+    )
+
+
+def test_anticipate_is_progress_plus_the_look_ahead_price():
+    far = _state(person_clearance=2.0, predicted_person_clearance=2.0)
+    assert anticipate(far) == {**progress(far), "anticipate": 0.0}
+    half = anticipate(_state(predicted_person_clearance=ANTICIPATE_M / 2))["anticipate"]
+    assert math.isclose(half, -0.25)
+    assert anticipate(_state(predicted_person_clearance=-0.1))["anticipate"] < -0.5
+    assert get_reward("anticipate") is anticipate
+
+
+def test_env_prices_driving_into_a_walker():
+    """The env's look-ahead term is the predicted clearance of the true walkers after the step;
+    driving east across the arena's walker (x = 1 m, 1 m/s north-south) gets priced."""
+    env = FarmNavEnv(mode="dynamic", reward="anticipate", field=ARENA, randomize=None)
+    env.reset(seed=0, options={"start": (0.4, 2.0, 0.0), "goal": (3.3, 2.0)})
+    seen = []
+    for _ in range(30):
+        obs, r, term, trunc, info = env.step(np.array([1.0, 0.0]))
+        w, pose = env.world, env.world.true_pose()
+        expect = predicted_clearance(
+            (pose.x, pose.y, pose.yaw),
+            (0.22, 0.0),
+            w.people_positions(),
+            w.people_velocities(),
+            w.walkers.radii,
+        )
+        t = info["reward_terms"]
+        assert math.isclose(t["anticipate"], -0.5 * max(0.0, ANTICIPATE_M - expect) / ANTICIPATE_M)
+        assert math.isclose(r, sum(t.values()))
+        seen.append(t["anticipate"])
+        if term or trunc:
+            break
+    env.close()
+    assert min(seen) < -0.1
