@@ -212,3 +212,24 @@ def test_corrupt_onnx_and_mismatched_card_are_rejected(exported, tmp_path):
         OnnxPolicy(good)
     with pytest.raises(ModelError, match="model file not found"):
         OnnxPolicy(tmp_path / "none.onnx")
+
+
+def test_heuristic_warmup_fills_the_buffer_with_the_heuristic_s_actions(tmp_path):
+    """On the farm env, ``warmup=heuristic`` acts as the heading policy (plus noise, 0 here)
+    until learning starts; an unknown warm-up is a user error."""
+    from ugv_stack.policy.heuristic import HeadingPolicy
+    from ugv_stack.policy.observation import DEFAULT_LAYOUT, twist_to_action
+
+    over = dict(TOY, learning_starts=10_000, warmup="heuristic", warmup_noise=0.0)
+    spec = TrainSpec(n_workers=0, mode="static", steps=60, out=str(tmp_path / "h"), overrides=over)
+    tr = Trainer(spec, progress=False)
+    tr.run()
+    n = tr.buffer.size
+    assert n >= 60
+    obs, act = tr.buffer.obs[:n], tr.buffer.act[:n]
+    pol = HeadingPolicy(DEFAULT_LAYOUT)
+    expect = np.stack([twist_to_action(*pol(o), DEFAULT_LAYOUT) for o in obs])
+    np.testing.assert_allclose(act, expect, atol=1e-6)
+    assert act[:, 0].mean() > 0.0  # it drives (random actions average 0)
+    with pytest.raises(UserError, match="warmup"):
+        _train(tmp_path, "td3", 10, overrides={"warmup": "magic"})

@@ -30,7 +30,9 @@ class DDPGConfig:
     hidden: tuple[int, ...] = (128, 128)  # actor and critic hidden widths
     ou_sigma: float = 0.2  # Ornstein-Uhlenbeck noise scale (normalised action)
     ou_theta: float = 0.15  # Ornstein-Uhlenbeck mean reversion per step
-    learning_starts: int = 5_000  # random-action warm-up [env steps]
+    learning_starts: int = 5_000  # warm-up before learning [env steps] ...
+    warmup: str = "random"  # ... acting "random"ly or by the "heuristic" policy plus noise
+    warmup_noise: float = 0.3  # Gaussian noise std on the heuristic's normalised action
     updates_per_step: float = 0.5  # gradient updates per environment step
     n_envs: int = 4  # environments stepping in parallel
     reward_scale: float = 0.1  # rewards are multiplied by this before learning

@@ -47,7 +47,9 @@ class TD3Config:
     target_noise: float = 0.2  # target policy smoothing noise std (normalised action)
     noise_clip: float = 0.5  # clip of the smoothing noise
     expl_noise: float = 0.1  # Gaussian exploration noise std (normalised action)
-    learning_starts: int = 5_000  # random-action warm-up [env steps]
+    learning_starts: int = 5_000  # warm-up before learning [env steps] ...
+    warmup: str = "random"  # ... acting "random"ly or by the "heuristic" policy plus noise
+    warmup_noise: float = 0.3  # Gaussian noise std on the heuristic's normalised action
     updates_per_step: float = 0.5  # gradient updates per environment step
     n_envs: int = 4  # environments stepping in parallel
     reward_scale: float = 0.1  # rewards are multiplied by this before learning

@@ -76,6 +76,7 @@ def make_farm_env(**kwargs: Any):
 
 
 PRESET_REWARD = {"fast": "progress", "paper": "paper"}
+WARMUPS = ("random", "heuristic")
 
 
 def spec_layout(spec: TrainSpec) -> ObservationLayout:
@@ -168,6 +169,16 @@ class Trainer:
                 if hasattr(self.cfg, k):
                     setattr(self.cfg, k, tuple(v) if k == "hidden" else v)
         n_envs = self.cfg.n_envs
+        if self.cfg.warmup not in WARMUPS:
+            raise UserError(
+                f"--set warmup: expected one of {list(WARMUPS)}, got {self.cfg.warmup!r}"
+            )
+        # the heuristic reads the farm observation, so custom environments warm up randomly
+        self.warmup_policy = None
+        if self.cfg.warmup == "heuristic" and env_fns is None:
+            from ugv_stack.policy.heuristic import HeadingPolicy
+
+            self.warmup_policy = HeadingPolicy(self.layout)
         if env_fns is None:
             import functools
 
@@ -302,6 +313,18 @@ class Trainer:
             return True
         return s.minutes is not None and wall_s - self.wall_prev >= s.minutes * 60
 
+    def _warmup_actions(self, obs: np.ndarray) -> np.ndarray:
+        """Actions before learning starts: uniform in [-1, 1]^2, or the heading heuristic's
+        (it drives to the sub-goal) plus Gaussian noise, so the first transitions in the
+        buffer include reaching the goal and the critic learns its value at once."""
+        if self.warmup_policy is None:
+            return self.rng.uniform(-1, 1, size=(len(obs), self.n_act)).astype(np.float32)
+        from ugv_stack.policy.observation import twist_to_action
+
+        act = np.stack([twist_to_action(*self.warmup_policy(o), self.layout) for o in obs])
+        act = act + self.rng.normal(0.0, self.cfg.warmup_noise, act.shape)
+        return np.clip(act, -1.0, 1.0).astype(np.float32)
+
     # -- the loop -----------------------------------------------------------------------------
     def run(self, on_step: Callable[[Trainer, float], bool | None] | None = None) -> Path:
         """Train until the budget is spent; returns the last checkpoint's path.
@@ -329,7 +352,7 @@ class Trainer:
             while not self._done(self.wall_prev + time.monotonic() - t0 - paused, steps_this_run):
                 warm = self.buffer.size < cfg.learning_starts
                 if warm and not self.init_weights:
-                    act = self.rng.uniform(-1, 1, size=(len(obs), self.n_act)).astype(np.float32)
+                    act = self._warmup_actions(obs)
                 else:
                     act = self.agent.act(obs, 0.0, self.rng)
                     act = np.clip(act + self.noise.sample(), -1, 1).astype(np.float32)
