@@ -98,6 +98,7 @@ from ugv_stack.policy.observation import (
     goal_in_robot_frame,
     people_slots,
     twist_to_action,
+    walkway_entries,
 )
 from ugv_stack.safety.supervisor import SafetyInputs, SafetySupervisor
 
@@ -174,6 +175,8 @@ class FarmNavEnv(gym.Env):
         slot_low, slot_high = [0.0, -1.0, -1.0, -1.0, -1.0], [1.0] * PERSON_SLOT
         low = np.concatenate([low, slot_low * layout.people_k])
         high = np.concatenate([high, slot_high * layout.people_k])
+        if layout.walkway:
+            low, high = np.concatenate([low, [0.0, 0.0]]), np.concatenate([high, [1.0, 1.0]])
         self.observation_space = gym.spaces.Box(
             low.astype(np.float32), high.astype(np.float32), dtype=np.float32
         )
@@ -356,9 +359,15 @@ class FarmNavEnv(gym.Env):
             self._sectors = self.sectors(self._scan)
         sectors = self._sectors
         people = self._people_slots(pose) if self.layout.people_k else None
-        self._sensor_hist.append((sectors, dist, ang, people))
-        s_obs, d_obs, a_obs, p_obs = self._sensor_hist[0]  # latency: the oldest kept reading
-        obs = build_observation(self.layout, s_obs, d_obs, a_obs, self._prev_action, p_obs)
+        ww = None
+        if self.layout.walkway:
+            tr, planner = self._tracker, self._planner(self.field)
+            ww = walkway_entries(
+                self.layout, tr.path, tr.carrot_index, (pose.x, pose.y), planner.in_walkway
+            )
+        self._sensor_hist.append((sectors, dist, ang, people, ww))
+        s_obs, d_obs, a_obs, p_obs, w_obs = self._sensor_hist[0]  # latency: the oldest reading
+        obs = build_observation(self.layout, s_obs, d_obs, a_obs, self._prev_action, p_obs, w_obs)
         gd = math.hypot(task.goal[0] - pose.x, task.goal[1] - pose.y)
         info.update(
             outcome=outcome,

@@ -180,6 +180,11 @@ class PathTracker:
         self.index = k0 + j
         return float(self.total - self._cum[self.index] - t[j] * n[j] + dist[j])
 
+    @property
+    def carrot_index(self) -> int:
+        """The path vertex the carrot search starts from (the runtime's ``progress``)."""
+        return self._carrot_index
+
     def subgoal(
         self,
         x: float,

@@ -60,6 +60,7 @@ from ugv_stack.policy.observation import (
     goal_in_robot_frame,
     people_slots,
     twist_to_action,
+    walkway_entries,
 )
 from ugv_stack.safety.geometry import arc_points
 from ugv_stack.safety.supervisor import SafetyConfig, SafetyInputs, SafetySupervisor
@@ -539,8 +540,13 @@ class Runtime:
                 pos = np.array([t.position for t in tracks]).reshape(-1, 2)
                 vel = np.array([t.velocity for t in tracks]).reshape(-1, 2)
                 people = people_slots(self.layout, pose, pos, vel)
+            ww = None
+            if self.layout.walkway:
+                ww = walkway_entries(
+                    self.layout, g.path, g.progress, (pose.x, pose.y), self._in_walkway
+                )
             obs = build_observation(
-                self.layout, self.sectors.minima, gd, ga, self.prev_action, people
+                self.layout, self.sectors.minima, gd, ga, self.prev_action, people, ww
             )
             stages["observe_us"] = (self.clock() - t) * 1e6
             t = self.clock()

@@ -38,6 +38,12 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--max-path-m", type=float, help="limit start-to-goal path length [m]")
     p.add_argument(
+        "--walkway",
+        action="store_true",
+        help="walkway entries in the observation (layout version 3: inside a people's walkway, "
+        "path length to the next walkway boundary); with --init, the new inputs start at zero",
+    )
+    p.add_argument(
         "--people",
         type=int,
         default=0,

@@ -49,14 +49,17 @@ MAX_PEOPLE_SLOTS = 8
 
 def runtime_layout(card_lay: ObservationLayout, where: str = "model card") -> ObservationLayout:
     """The layout the onboard runtime produces for a card: the default sectors and scaling,
-    with the card's number of people slots (0 to ``MAX_PEOPLE_SLOTS``)."""
+    with the card's number of people slots (0 to ``MAX_PEOPLE_SLOTS``) and walkway entries."""
     k = card_lay.people_k
     if isinstance(k, bool) or not isinstance(k, int) or not 0 <= k <= MAX_PEOPLE_SLOTS:
         raise ModelError(
             f"{where}: observation layout: people_k must be an integer 0..{MAX_PEOPLE_SLOTS}, "
             f"got {k!r}"
         )
-    return DEFAULT_LAYOUT.with_people(k)
+    ww = card_lay.walkway
+    if not isinstance(ww, bool):
+        raise ModelError(f"{where}: observation layout: walkway must be true or false, got {ww!r}")
+    return DEFAULT_LAYOUT.with_people(k).with_walkway(ww)
 
 
 def check_layout(card: dict, expected: ObservationLayout, where: str = "model card") -> None:

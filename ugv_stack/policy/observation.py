@@ -12,6 +12,10 @@ n_sectors + 2, + 3    [-1,1] previous action (normalised v, w)
 then, per person      [0,1]  present (1) or empty slot (0), nearest person first
 (``people_k`` slots)  [-1,1] x, y in the robot frame / ``people_range_m``
                       [-1,1] ground velocity vx, vy in the robot frame / ``people_v_norm``
+then, with ``walkway``  {0,1}  the robot's centre is in a people's walkway (from the field map)
+(2 entries)           [0,1]  path length [m] to where the global path next enters (from
+                             outside) or leaves (from inside) a walkway / ``walkway_range_m``
+                             (1: not within that range)
 ====================  =====  ==================================================
 
 People slots (layout version 2, ``people_k`` > 0) hold the nearest tracked people within
@@ -19,6 +23,11 @@ People slots (layout version 2, ``people_k`` > 0) hold the nearest tracked peopl
 walkers with tracker-like noise. A single LiDAR frame cannot tell a person walking towards the
 robot from one walking away; the velocity can, and people here walk 0.3-1.5 m/s against the
 robot's 0.22 m/s, so only a policy that sees it can keep out of their way.
+
+Walkway entries (layout version 3, ``walkway``) say where people's mapped routes cross the path
+ahead. Every person contact of the raw static-stage policy in 120 held-out v2 episodes happened
+inside a walkway with the robot at full speed: a walker appears in the 3.5 m scan about 3 s
+before it arrives, less than the robot needs to cross, so waiting at the edge needs the map.
 
 The goal is the local sub-goal handed to the policy (a point on the global path, or the spray
 point when it is closer). Action ``a`` in [-1, 1]^2 maps to v = (a0 + 1) / 2 * V_MAX [m/s] and
@@ -28,6 +37,7 @@ w = a1 * W_MAX [rad/s]; the exported ONNX graph outputs (v, w) directly.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, replace
 
 import numpy as np
@@ -37,6 +47,7 @@ from ugv_stack.messages import Pose2D
 V_MAX = 0.22  # [m/s] TurtleBot3 Burger
 W_MAX = 2.0  # [rad/s] policy limit (the robot allows 2.84)
 PERSON_SLOT = 5  # entries per people slot: present, x, y, vx, vy
+WALKWAY_ENTRIES = 2  # inside a walkway, path length to the next walkway boundary
 
 
 @dataclass(frozen=True)
@@ -55,19 +66,31 @@ class ObservationLayout:
     people_k: int = 0  # tracked-people slots (0 = the paper's layout, version 1)
     people_range_m: float = 3.5  # people farther than this [m] leave their slot empty
     people_v_norm: float = 1.5  # velocity normalisation [m/s]
+    walkway: bool = False  # walkway entries (version 3)
+    walkway_range_m: float = 3.5  # path length covered by the walkway entry [m]
 
     @property
     def size(self) -> int:
-        return self.n_sectors + 2 + (2 if self.prev_action else 0) + PERSON_SLOT * self.people_k
+        n = self.n_sectors + 2 + (2 if self.prev_action else 0) + PERSON_SLOT * self.people_k
+        return n + (WALKWAY_ENTRIES if self.walkway else 0)
 
     @property
     def people_offset(self) -> int:
         """Index of the first people-slot entry."""
         return self.n_sectors + 2 + (2 if self.prev_action else 0)
 
+    @property
+    def walkway_offset(self) -> int:
+        """Index of the first walkway entry."""
+        return self.people_offset + PERSON_SLOT * self.people_k
+
     def with_people(self, k: int) -> ObservationLayout:
         """This layout with ``k`` people slots (version 2 when ``k`` > 0)."""
-        return replace(self, people_k=int(k), version=2 if k > 0 else 1)
+        return replace(self, people_k=int(k), version=_version(int(k), self.walkway))
+
+    def with_walkway(self, on: bool = True) -> ObservationLayout:
+        """This layout with (or without) the walkway entries (version 3 with them)."""
+        return replace(self, walkway=bool(on), version=_version(self.people_k, bool(on)))
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -79,6 +102,10 @@ class ObservationLayout:
         if unknown:
             raise ValueError(f"observation layout: unknown keys {sorted(unknown)}")
         return cls(**d)
+
+
+def _version(people_k: int, walkway: bool) -> int:
+    return 3 if walkway else (2 if people_k > 0 else 1)
 
 
 DEFAULT_LAYOUT = ObservationLayout()
@@ -99,11 +126,13 @@ def build_observation(
     goal_angle: float,
     prev_action: np.ndarray | tuple[float, float] = (0.0, 0.0),
     people: np.ndarray | None = None,
+    walkway: np.ndarray | tuple[float, float] | None = None,
 ) -> np.ndarray:
     """Assemble the float32 observation (see the module table).
 
     ``people`` is the output of :func:`people_slots` (ignored, and zeros used, when the layout
-    has no people slots or it is None).
+    has no people slots or it is None); ``walkway`` that of :func:`walkway_entries` (ignored
+    without ``layout.walkway``; None there means "outside, none ahead").
     """
     s = np.asarray(sector_minima, dtype=np.float64)
     if s.shape != (layout.n_sectors,):
@@ -120,7 +149,38 @@ def build_observation(
         if p.shape != (n,):
             raise ValueError(f"expected {n} people-slot entries, got shape {p.shape}")
         parts.append(p)
+    if layout.walkway:
+        ww = np.array([0.0, 1.0]) if walkway is None else np.asarray(walkway, dtype=np.float64)
+        if ww.shape != (WALKWAY_ENTRIES,):
+            raise ValueError(f"expected {WALKWAY_ENTRIES} walkway entries, got shape {ww.shape}")
+        parts.append(np.clip(np.nan_to_num(ww, nan=1.0), 0.0, 1.0))
     return np.concatenate(parts).astype(np.float32)
+
+
+def walkway_entries(
+    layout: ObservationLayout,
+    path: np.ndarray,
+    index: int,
+    xy: tuple[float, float],
+    in_walkway: Callable[[float, float], bool],
+) -> np.ndarray:
+    """The two walkway entries for a robot at ``xy`` [m] whose progress on the global ``path``
+    ((n, 2) [m]) is vertex ``index``: (1.0 if ``in_walkway(*xy)`` else 0.0, path length [m]
+    from ``xy`` via ``path[index:]`` to the first vertex on the other side of a walkway
+    boundary, / ``walkway_range_m``, 1.0 when there is none within that range)."""
+    inside = bool(in_walkway(float(xy[0]), float(xy[1])))
+    rng = layout.walkway_range_m
+    pts = np.asarray(path, dtype=np.float64).reshape(-1, 2)[max(int(index), 0) :]
+    if not len(pts):
+        return np.array([float(inside), 1.0])
+    step = np.hypot(np.diff(pts[:, 0]), np.diff(pts[:, 1]))
+    d = math.hypot(pts[0, 0] - xy[0], pts[0, 1] - xy[1]) + np.concatenate([[0.0], np.cumsum(step)])
+    for (x, y), di in zip(pts, d, strict=True):
+        if di > rng:
+            break
+        if bool(in_walkway(float(x), float(y))) != inside:
+            return np.array([float(inside), di / rng])
+    return np.array([float(inside), 1.0])
 
 
 def people_slots(

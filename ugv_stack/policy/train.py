@@ -60,6 +60,7 @@ class TrainSpec:
     reward: str | None = None  # None: the preset's reward ("progress" for fast, "paper" for paper)
     max_path_m: float | None = None
     people: int = 0  # people slots in the observation (0 = the paper's layout)
+    walkway: bool = False  # walkway entries in the observation (layout version 3)
     save_buffer: bool = False
     n_workers: int = 1
     overrides: dict = dc_field(default_factory=dict)  # hyperparameter overrides, name -> value
@@ -80,8 +81,9 @@ WARMUPS = ("random", "heuristic")
 
 
 def spec_layout(spec: TrainSpec) -> ObservationLayout:
-    """The observation layout a run trains on: the default, with ``spec.people`` slots."""
-    return DEFAULT_LAYOUT.with_people(spec.people) if spec.people else DEFAULT_LAYOUT
+    """The observation layout a run trains on: the default, with ``spec.people`` slots and
+    the walkway entries if ``spec.walkway``."""
+    return DEFAULT_LAYOUT.with_people(spec.people).with_walkway(spec.walkway)
 
 
 def farm_env_kwargs(spec: TrainSpec) -> dict:
@@ -93,7 +95,7 @@ def farm_env_kwargs(spec: TrainSpec) -> dict:
         kw["field_seeds"] = TRAIN_FIELD_SEEDS
     if spec.max_path_m:
         kw["max_path_m"] = spec.max_path_m
-    if spec.people:
+    if spec.people or spec.walkway:
         kw["layout"] = spec_layout(spec)
     kw.update(spec.env_kwargs)
     return kw
@@ -162,6 +164,7 @@ class Trainer:
             spec.algo, spec.mode, spec.preset, spec.seed = old.algo, old.mode, old.preset, old.seed
             spec.overrides = old.overrides or spec.overrides
             spec.people = old.people
+            spec.walkway = old.walkway
         self.cfg = _make_config(spec)
         self.layout = spec_layout(spec)
         if resume is not None:
@@ -212,8 +215,11 @@ class Trainer:
                 raise UserError(f"--init: checkpoint is {ck['algo']}, not {spec.algo}")
             n_old = int(ck.get("n_obs", n_obs))
             state = ck["agent"]
-            if n_old < n_obs and self.layout.people_k and n_old == self.layout.people_offset:
-                state = widen_observation(state, n_old, n_obs)  # new people slots start at 0
+            # A smaller layout that this one extends at its end (people slots, walkway entries):
+            # the new inputs start at zero weight.
+            prefixes = {self.layout.people_offset, self.layout.walkway_offset}
+            if n_old < n_obs and n_old in prefixes:
+                state = widen_observation(state, n_old, n_obs)
             try:
                 self.agent.load_state_dict(state, weights_only=True)
             except RuntimeError:
@@ -452,6 +458,7 @@ def spec_from_args(a) -> TrainSpec:
         reward=a.reward,
         max_path_m=a.max_path_m,
         people=a.people,
+        walkway=a.walkway,
         save_buffer=a.save_buffer,
         n_workers=a.workers,
         overrides=overrides,
