@@ -18,6 +18,10 @@ Presets (see also BENCHMARKS.md):
   penalty on the actor's pre-tanh outputs beyond +/-3 (``sat_penalty``): without it the random
   warm-up left the actor on some seeds so deep in tanh saturation (pre-tanh about -16 for v)
   that its gradient was exactly zero and the robot stood still for the rest of the run.
+
+``warmup = "heuristic"`` (off in both presets) fills the warm-up with the heading heuristic's
+actions plus noise instead of uniform random ones; on seed 3 it did not help within 5 minutes
+(BENCHMARKS.md).
 """
 
 from __future__ import annotations
