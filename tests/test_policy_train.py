@@ -233,3 +233,5 @@ def test_heuristic_warmup_fills_the_buffer_with_the_heuristic_s_actions(tmp_path
     assert act[:, 0].mean() > 0.0  # it drives (random actions average 0)
     with pytest.raises(UserError, match="warmup"):
         _train(tmp_path, "td3", 10, overrides={"warmup": "magic"})
+    with pytest.raises(UserError, match="--reward: unknown reward 'nope'"):
+        Trainer(TrainSpec(n_workers=0, steps=10, out=str(tmp_path / "r"), reward="nope"))

@@ -186,6 +186,12 @@ class Trainer:
             import functools
 
             kw = farm_env_kwargs(spec)
+            from sim.rewards import get_reward
+
+            try:
+                get_reward(kw["reward"])  # here, not as a traceback in a worker process
+            except ValueError as e:
+                raise UserError(f"--reward: {e}") from None
             env_fns = [functools.partial(make_farm_env, **kw) for _ in range(n_envs)]
         self.env_fns = list(env_fns)
         n_envs = len(self.env_fns)
