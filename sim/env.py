@@ -92,6 +92,7 @@ from ugv_stack.perception.tracker import Track
 from ugv_stack.planning import LOS_CLEARANCE_M, Grid, build_grid
 from ugv_stack.policy.observation import (
     PERSON_SLOT,
+    WALKWAY_ENTRIES,
     ObservationLayout,
     action_to_twist,
     build_observation,
@@ -176,7 +177,8 @@ class FarmNavEnv(gym.Env):
         low = np.concatenate([low, slot_low * layout.people_k])
         high = np.concatenate([high, slot_high * layout.people_k])
         if layout.walkway:
-            low, high = np.concatenate([low, [0.0, 0.0]]), np.concatenate([high, [1.0, 1.0]])
+            low = np.concatenate([low, [0.0] * WALKWAY_ENTRIES])
+            high = np.concatenate([high, [1.0] * WALKWAY_ENTRIES])
         self.observation_space = gym.spaces.Box(
             low.astype(np.float32), high.astype(np.float32), dtype=np.float32
         )

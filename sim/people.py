@@ -6,13 +6,13 @@ starting ``phase`` metres along the path; they ignore the robot (the worst case)
 
 from __future__ import annotations
 
-import math
 from bisect import bisect_right
 from collections.abc import Sequence
 
 import numpy as np
 
 from ugv_stack.field import PersonPath
+from ugv_stack.safety.geometry import arc_points
 
 
 class Walkers:
@@ -108,14 +108,8 @@ def predicted_clearance(
         return float("inf")
     vel = np.asarray(velocities, dtype=np.float64).reshape(-1, 2)
     t = np.arange(0.0, horizon_s + 1e-9, dt)
-    x0, y0, yaw = pose
-    v, w = twist
-    if abs(w) < 1e-6:
-        rx = x0 + v * t * math.cos(yaw)
-        ry = y0 + v * t * math.sin(yaw)
-    else:
-        rx = x0 + v / w * (np.sin(yaw + w * t) - math.sin(yaw))
-        ry = y0 - v / w * (np.cos(yaw + w * t) - math.cos(yaw))
+    r = arc_points(pose, np.array([twist], dtype=np.float64), t)[0]  # (T, 2), the supervisor's
+    rx, ry = r[:, 0], r[:, 1]
     px = pos[:, :1] + vel[:, :1] * t  # (k, T)
     py = pos[:, 1:] + vel[:, 1:] * t
     d = np.hypot(px - rx, py - ry) - np.asarray(radii, dtype=np.float64).reshape(-1, 1)
