@@ -204,3 +204,9 @@ def test_eval_cli_rejects_bad_arguments(model, tmp_path, capsys):
         rc = main(["eval", "--model", str(model), "--workers", "1", *args])
         err = capsys.readouterr().err.strip().splitlines()
         assert rc == 2 and len(err) == 1 and needle in err[0]
+    # A file that is not a field map fails before any worker or progress bar starts.
+    bad = tmp_path / "goals.yaml"
+    bad.write_text("crops: []\n")
+    rc = main(["eval", "--model", str(model), "--field", str(bad), "--workers", "2"])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 2 and err == [err[-1]] and "goals.yaml" in err[0] and "size" in err[0]

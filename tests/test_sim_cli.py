@@ -66,3 +66,14 @@ def test_bad_arguments_are_one_line_errors(tmp_path, capsys):
     assert err.startswith("ugv-stack: error:") and "not found" in err and "\n" not in err
     assert main(["bench", "sim", "--steps", "0"]) == 2
     assert main(["demo", "--goals", str(tmp_path / "none.json"), "--out", str(tmp_path)]) == 2
+
+
+def test_unwritable_output_is_one_line_error(tmp_path, capsys):
+    """An output path that cannot be written (a file where a folder must be) is a one-line
+    error naming the path, not a traceback."""
+    blocker = tmp_path / "a_file"
+    blocker.write_text("x")
+    target = blocker / "field.yaml"
+    assert main(["field", "generate", "--seed", "1", "--out", str(target)]) == 1
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("ugv-stack: error:") and str(target) in err and "\n" not in err

@@ -81,6 +81,10 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("ugv-stack: interrupted", file=sys.stderr)
         return 130
+    except OSError as e:  # a path the user named cannot be read or written (no traceback)
+        where = f": {e.filename}" if e.filename else ""
+        print(f"ugv-stack: error: {e.strerror or e}{where}", file=sys.stderr)
+        return 1
     return int(rc or 0)
 
 

@@ -96,10 +96,14 @@ def evaluate(spec: EvalSpec, progress: bool = True) -> dict:
         raise UserError(f"--episodes: must be > 0, got {spec.episodes}")
     if spec.field and not Path(spec.field).is_file():
         raise UserError(f"--field: {spec.field}: file not found")
-    # Fail fast in this process on a bad model or card, before starting workers.
+    # Fail fast in this process on a bad model, card or field map, before starting workers.
     from ugv_stack.policy.onnx_runner import OnnxPolicy
 
     OnnxPolicy(spec.model)
+    if spec.field:
+        from ugv_stack.field import load_field
+
+        load_field(spec.field)
     kw = env_kwargs(spec)
     seeds = [EVAL_EPISODE_SEED_OFFSET + spec.seed * 100_000 + i for i in range(spec.episodes)]
     chunks = [
