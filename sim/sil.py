@@ -78,12 +78,13 @@ class SilSession:
         config: RuntimeConfig | None = None,
         gui: bool = False,
         record_stages: bool = False,
+        lidar=None,
     ) -> None:
         cfg = config or RuntimeConfig()
         self.cfg = replace(cfg, use_supervisor=supervisor)
         self.fm = fm
         self.t_wall = time.perf_counter()
-        self.robot = SimRobot(fm, seed=seed, mode=mode, gui=gui)
+        self.robot = SimRobot(fm, seed=seed, mode=mode, gui=gui, lidar=lidar)
         self.robot.reset(start)
         self.runtime = Runtime(policy, fm, self.cfg)
         for m in self.robot.advance(WARMUP_S):
@@ -247,6 +248,7 @@ def run_mission(
     on_tick: Callable[[TickOutput, dict], None] | None = None,
     gui: bool = False,
     record_stages: bool = False,
+    lidar=None,
 ) -> MissionResult:
     """Drive ``goals`` in order from ``start``; see the module docstring."""
     s = SilSession(
@@ -259,6 +261,7 @@ def run_mission(
         config=config,
         gui=gui,
         record_stages=record_stages,
+        lidar=lidar,
     )
     try:
         for goal in goals:

@@ -8,6 +8,7 @@ import pytest
 
 from ugv_stack.cli import main
 from ugv_stack.commands import bench_sil
+from ugv_stack.errors import UserError
 from ugv_stack.policy.splits import EVAL_FIELD_SEEDS, TRAIN_FIELD_SEEDS
 
 EPISODES = 2  # episodes 0 and 1 of seed 0 are short (a few seconds of wall time together)
@@ -215,3 +216,33 @@ def test_only_reruns_chosen_episodes_and_draws_them(tmp_path, capsys):
     assert (pic / "trajectory.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     report = json.loads((pic / "report.json").read_text())
     assert len(report["goals"]) == 1
+
+
+def test_lds02_robot_scans_with_the_ld08_geometry():
+    """``lidar="lds02"``: the simulated robot's scans have the LD08's varying beam count and
+    8 m range, the runtime drives on them, and the summary says which LiDAR ran."""
+    from sim.sil import SilSession
+    from ugv_stack.messages import Scan
+    from ugv_stack.policy.heuristic import HeadingPolicy
+
+    fm, task, _, world_seed = bench_sil.episode_setup(0, 1)
+    s = SilSession(
+        fm,
+        HeadingPolicy(),
+        start=task.start,
+        seed=world_seed,
+        lidar=bench_sil.lidar_config("lds02", world_seed),
+    )
+    try:
+        scans = [m for m in s.robot.advance(3.0) if isinstance(m, Scan)]
+    finally:
+        s.close()
+    counts = {len(m.ranges) for m in scans}
+    assert len(scans) >= 10 and all(380 <= n <= 460 for n in counts) and len(counts) > 1
+    assert all(m.range_max == 8.0 for m in scans)
+    summary, recs = bench_sil.run_bench(
+        policy="heuristic", episodes=1, workers=1, supervisor="on", progress=False, lidar="lds02"
+    )
+    assert summary["lidar"] == "lds02" and recs[0]["ticks"] > 0
+    with pytest.raises(UserError, match="--lidar"):
+        bench_sil.lidar_config("lds03", 0)

@@ -35,6 +35,7 @@ CATEGORIES = (
     "other_failure",
 )
 CONDITIONS = {"on": ("on",), "off": ("off",), "both": ("on", "off")}
+LIDARS = ("lds01", "lds02")  # the simulated robot's LiDAR (see lidar_config)
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -76,6 +77,13 @@ def register(sub: argparse._SubParsersAction) -> None:
         metavar="I,J,...",
         help="run just these episodes of the seed (e.g. the failures of a full run); with "
         "--out, each one's report.json and trajectory.png go to OUT/episode_<i>_<condition>/",
+    )
+    p.add_argument(
+        "--lidar",
+        choices=LIDARS,
+        default="lds01",
+        help="the simulated robot's LiDAR: lds01 (360 beams, 0.12-3.5 m; default) or lds02 "
+        "(380-460 beams per scan, 0.16-8 m)",
     )
     p.add_argument("--json", action="store_true", help="print the summary as one JSON object")
     p.add_argument("--out", default=None, help="write OUT/sil.json and OUT/sil.png")
@@ -150,6 +158,7 @@ def run_episode(
     oracle: bool = False,
     picture_dir: str | None = None,
     oracle_clearance: float | None = None,
+    lidar: str = "lds01",
 ) -> list:
     """One episode per condition, on the same field, task and world seed; one record each
     (with ``oracle``, each also says whether any robot could have succeeded; with
@@ -161,6 +170,7 @@ def run_episode(
 
     fm, task, field_seed, world_seed = episode_setup(seed, index)
     goal = Goal(f"ep{index}", task.goal[0], task.goal[1], crop_id=task.crop_id)
+    lidar_cfg = lidar_config(lidar, world_seed)
     start_line = _start_line_m(fm, task.start)
     feasible, oracle_s = (
         _oracle(fm, task, world_seed, mode, policy, oracle_clearance) if oracle else (None, None)
@@ -177,6 +187,7 @@ def run_episode(
             supervisor=cond == "on",
             config=RuntimeConfig(evade=evade, localise=localise),
             stop_on_contact=True,
+            lidar=lidar_cfg,
         )
         if picture_dir is not None:
             from ugv_stack.commands.onboard import write_report
@@ -283,6 +294,20 @@ def _start_line_m(fm, start) -> float | None:
 _POLICY = None
 
 
+def lidar_config(name: str, world_seed: int):
+    """The simulated robot's LiDAR: ``lds01`` (HLS-LFCD, 360 beams, 3.5 m) or ``lds02`` (LD08,
+    380-460 beams drawn per scan, 8 m), as ``sim.lidar.LidarConfig``."""
+    import numpy as np
+
+    from sim.lidar import LDS01, LidarConfig
+
+    if name == "lds01":
+        return LDS01
+    if name == "lds02":
+        return LidarConfig.lds02(np.random.default_rng(world_seed))
+    raise UserError(f"--lidar: unknown LiDAR {name!r}; expected one of {', '.join(LIDARS)}")
+
+
 def _init_worker(kind: str, model: str | None) -> None:
     global _POLICY
     _POLICY = make_policy(kind, model)
@@ -294,9 +319,9 @@ def _worker(job: tuple) -> list:
 
 def _run_job(job: tuple, pol) -> list:
     """:func:`run_episode` for one of :func:`run_bench`'s jobs, with policy ``pol``."""
-    index, seed, mode, conditions, evade, localise, oracle, pictures, clearance = job
+    index, seed, mode, conditions, evade, localise, oracle, pictures, clearance, lidar = job
     return run_episode(
-        index, seed, mode, pol, conditions, evade, localise, oracle, pictures, clearance
+        index, seed, mode, pol, conditions, evade, localise, oracle, pictures, clearance, lidar
     )
 
 
@@ -501,6 +526,7 @@ def run_bench(
     only: list[int] | None = None,
     picture_dir: str | None = None,
     oracle_clearance: float | None = None,
+    lidar: str = "lds01",
 ) -> tuple[dict, list[dict]]:
     """Run the benchmark; returns (summary, per-episode records). ``only``: just these
     episode indices of the run (``episodes`` is then their count)."""
@@ -521,13 +547,15 @@ def run_bench(
             raise UserError(
                 f"--oracle-clearance: must be between 0 and 5 m, got {oracle_clearance}"
             )
+    if lidar not in LIDARS:
+        raise UserError(f"--lidar: unknown LiDAR {lidar!r}; expected one of {', '.join(LIDARS)}")
     if policy == "heuristic" and model:
         raise UserError("--model: not used with --policy heuristic; give one or the other")
     pol = make_policy(policy, model)  # fail fast on a bad model, before starting workers
     conditions = CONDITIONS[supervisor]
     indices = list(only) if only is not None else list(range(episodes))
     jobs = [
-        (i, seed, mode, conditions, evade, localise, oracle, picture_dir, oracle_clearance)
+        (i, seed, mode, conditions, evade, localise, oracle, picture_dir, oracle_clearance, lidar)
         for i in indices
     ]
     records: list[dict] = []
@@ -573,6 +601,7 @@ def run_bench(
         "success_radius_m": SUCCESS_RADIUS_M,
         "evade": evade,
         "localise": localise,
+        "lidar": lidar,
         "oracle_moving_clear_m": None if not oracle else _oracle_clearance(oracle_clearance),
         "conditions": {c: summarise(rs) for c, rs in by_cond.items()},
     }
@@ -604,6 +633,7 @@ def _run(a: argparse.Namespace) -> int:
         localise=not a.no_localise,
         oracle=a.oracle,
         oracle_clearance=a.oracle_clearance,
+        lidar=a.lidar,
         only=_parse_only(a.only),
         picture_dir=a.out if a.only is not None and a.out else None,
     )

@@ -73,6 +73,7 @@ MAX_PREDICT_S = 1.0  # predictions extrapolate at most this far [s]
 ODOM_RESET_AFTER = 5  # consecutive gated odometry messages that mean an odometry reset
 # Gates: chi-square 99.9 % quantiles by measurement dimension.
 CHI2_999 = {1: 10.83, 2: 13.82, 3: 16.27, 4: 18.47, 5: 20.52}
+_QA, _QW = ACCEL_STD**2, ALPHA_STD**2
 
 
 @dataclass(frozen=True)
@@ -195,8 +196,6 @@ class OdomEKF:
         self._kf.inv = small_inv  # filterpy's hook for S^-1; see the module docstring
         # Preallocated, filled in place per step (filterpy never keeps references to them).
         self._F = np.eye(DIM_X)
-        self._Q = np.zeros((DIM_X, DIM_X))
-        self._u = np.zeros((DIM_X, 1))
         self._H: dict[tuple[int, ...], np.ndarray] = {}
         self._R: dict[tuple[float, ...], np.ndarray] = {}
         self._base_x: np.ndarray | None = None  # state before the first history entry
@@ -342,32 +341,30 @@ class OdomEKF:
         F[YAW, W] = dt
         # Q = G diag(ACCEL_STD^2, ALPHA_STD^2) G' + pose diffusion, G = d(x')/d(a, alpha):
         # G[:, 0] = (dt^2/2 cos, dt^2/2 sin, 0, dt, 0), G[:, 1] = (0, 0, dt^2/2, 0, dt).
+        # Built as one array from Python floats (one call instead of 13 item writes).
         h = 0.5 * dt * dt
         gx, gy = h * c, h * s
-        qa, qw = ACCEL_STD**2, ALPHA_STD**2
-        Q = self._Q
-        Q[X, X] = gx * qa * gx + POSE_DIFFUSION * dt
-        Q[Y, Y] = gy * qa * gy + POSE_DIFFUSION * dt
-        Q[X, Y] = Q[Y, X] = gx * qa * gy
-        Q[X, V] = Q[V, X] = gx * qa * dt
-        Q[Y, V] = Q[V, Y] = gy * qa * dt
-        Q[V, V] = dt * qa * dt
-        Q[YAW, YAW] = h * qw * h + POSE_DIFFUSION * dt
-        Q[YAW, W] = Q[W, YAW] = h * qw * dt
-        Q[W, W] = dt * qw * dt
+        qa, qw = _QA, _QW
+        diff = POSE_DIFFUSION * dt
+        qxy, qxv, qyv, qyw = gx * qa * gy, gx * qa * dt, gy * qa * dt, h * qw * dt
+        Q = np.array(
+            [
+                [gx * qa * gx + diff, qxy, 0.0, qxv, 0.0],
+                [qxy, gy * qa * gy + diff, 0.0, qyv, 0.0],
+                [0.0, 0.0, h * qw * h + diff, 0.0, qyw],
+                [qxv, qyv, 0.0, dt * qa * dt, 0.0],
+                [0.0, 0.0, qyw, 0.0, dt * qw * dt],
+            ]
+        )
         # Exact unicycle mean f(x) through the control term: x' = F x + I (f(x) - F x).
-        u = self._u
-        u[:, 0] = x
-        u[X, 0] += v * c * dt
-        u[Y, 0] += v * s * dt
-        u[YAW, 0] += w * dt
+        x0, y0, yaw0 = float(x[X]), float(x[Y]), yaw
         xc = x.reshape(DIM_X, 1)
-        u -= F @ xc
+        u = np.array([[x0 + v * c * dt], [y0 + v * s * dt], [yaw0 + w * dt], [v], [w]]) - F @ xc
         kf = self._kf
         kf.x, kf.P = xc, P
         kf.predict(u=u, B=self._I, F=F, Q=Q)
         xn = kf.x.reshape(DIM_X)  # a new array (filterpy does not modify x in place)
-        xn[YAW] = _wrap(xn[YAW])
+        xn[YAW] = _wrap(float(xn[YAW]))
         return xn, kf.P
 
     def _apply(self, e: _Entry, x: np.ndarray, P: np.ndarray, t0: float) -> bool:
@@ -403,10 +400,11 @@ class OdomEKF:
         xn = kf.x.reshape(DIM_X)  # new arrays, owned by this entry
         Pn = kf.P
         Pn = 0.5 * (Pn + Pn.T)
-        if not (np.isfinite(xn).all() and np.isfinite(Pn).all()):
+        # One check for NaN or inf anywhere (a sum of finite entries this size cannot overflow).
+        if not math.isfinite(float(xn.sum()) + float(Pn.sum())):
             self.counters.invalid += 1
             return False
-        xn[YAW] = _wrap(xn[YAW])
+        xn[YAW] = _wrap(float(xn[YAW]))
         e.x, e.P = xn, Pn
         return True
 
