@@ -177,12 +177,15 @@ def test_oracle_judges_an_episode_the_robot_did_as_feasible():
     from ugv_stack.policy.heuristic import HeadingPolicy
 
     (rec,) = bench_sil.run_episode(1, 0, "dynamic", HeadingPolicy(), ("on",), oracle=True)
-    assert isinstance(rec["oracle_feasible"], bool)
-    if rec["category"] == "success":  # the oracle bounds what any robot can do
-        assert rec["oracle_feasible"] and rec["oracle_time_s"] <= rec["time_s"] + 0.5
+    assert rec["category"] == "success"  # episode 1 of seed 0: the heuristic sprays it
+    # The oracle bounds what any robot can do: feasible, and no later than the robot.
+    assert rec["oracle_feasible"] is True and rec["oracle_time_s"] <= rec["time_s"] + 0.5
     s = bench_sil.summarise([rec])
-    assert s["oracle_feasible"] + s["oracle_infeasible"] == 1
+    assert (s["oracle_feasible"], s["oracle_infeasible"]) == (1, 0)
     assert s["successes_the_oracle_calls_infeasible"] == 0
+    # An oracle verdict of "impossible" on a success is what the summary counts.
+    s2 = bench_sil.summarise([{**rec, "oracle_feasible": False, "oracle_time_s": None}])
+    assert s2["successes_the_oracle_calls_infeasible"] == 1
 
 
 def test_a_wider_oracle_clearance_is_never_more_permissive():
@@ -197,9 +200,8 @@ def test_a_wider_oracle_clearance_is_never_more_permissive():
         for c in (0.5, 0.8)
     }
     wide, narrow = runs[0.8], runs[0.5]
-    assert narrow["oracle_feasible"] or not wide["oracle_feasible"]
-    if wide["oracle_feasible"]:
-        assert wide["oracle_time_s"] >= narrow["oracle_time_s"]
+    assert narrow["oracle_feasible"] is True and wide["oracle_feasible"] is True  # this episode
+    assert wide["oracle_time_s"] >= narrow["oracle_time_s"]
 
 
 def test_only_reruns_chosen_episodes_and_draws_them(tmp_path, capsys):

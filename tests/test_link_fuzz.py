@@ -140,14 +140,35 @@ def test_replayed_and_stale_are_refused(intake, replays, skew):
     ),
 )
 def test_signed_but_invalid_goals_get_a_content_reason(intake, drop, changes):
+    assume(drop or changes)
     g = {k: v for k, v in goal().items() if k not in drop}
     g.update(changes)
     before = snapshot(intake)
     rep = intake.submit(SIGNER.sign(KIND_SUBMIT, g, time.time()))
     assert rep["ok"] is True and len(rep["acks"]) == 1
     ack = rep["acks"][0]
+    if surely_invalid(g):
+        assert not ack["accepted"], (g, ack)
     if ack["accepted"]:  # the mutation happened to leave a valid goal
         assert snapshot(intake)[0] == before[0] + 1
     else:
         assert ack["reason"] in CONTENT_REASONS, ack
         assert snapshot(intake) == before
+
+
+def _is_number(v) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool) and v == v  # not NaN
+
+
+def surely_invalid(g: dict) -> bool:
+    """True where the goal schema (docs/protocol.md) must refuse ``g``, whatever else it
+    holds: a required text missing or not a string, a position missing, given twice (x/y and
+    lat/lon) or not a number."""
+    if any(not isinstance(g.get(k), str) for k in ("schema", "goal_id", "crop_id")):
+        return True
+    has_xy, has_ll = "x" in g or "y" in g, "lat" in g or "lon" in g
+    if has_xy and has_ll:
+        return True
+    if has_ll:
+        return not ("lat" in g and "lon" in g and _is_number(g["lat"]) and _is_number(g["lon"]))
+    return not (_is_number(g.get("x")) and _is_number(g.get("y")))

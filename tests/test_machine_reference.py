@@ -4,13 +4,14 @@ workload takes longer), so two benchmark figures can be compared through it."""
 from ugv_stack.commands import machine
 
 
-def test_reference_is_positive_and_tracks_a_slower_machine(monkeypatch):
-    fast = machine.reference_ms(repeats=3)
+def test_reference_is_positive_and_tracks_more_work(monkeypatch):
+    # Four times the loop's work must read as clearly slower (the median of 5 runs keeps a
+    # noisy machine's spikes out): the figure measures work, not a constant.
+    fast = machine.reference_ms(repeats=5)
     assert fast["python_loop_ms"] > 0 and fast["numpy_5x5_ms"] > 0
-    real_loop = machine._python_loop
-    monkeypatch.setattr(machine, "_python_loop", lambda: real_loop() + 0.05)  # 50 ms slower
-    slow = machine.reference_ms(repeats=3)
-    assert slow["python_loop_ms"] >= 50.0
+    monkeypatch.setattr(machine, "_LOOP_N", machine._LOOP_N * 4)
+    slow = machine.reference_ms(repeats=5)
+    assert slow["python_loop_ms"] > 2.0 * fast["python_loop_ms"], (fast, slow)
 
 
 def test_reference_line_shows_both_readings():

@@ -34,9 +34,9 @@ def test_onboard_modules_do_not_import_torch_or_pybullet():
         f"mods = {ONBOARD!r}\n"
         "for m in mods: importlib.import_module(m)\n"
         "bad = [m for m in ('torch', 'pybullet', 'gymnasium', 'sim') if m in sys.modules]\n"
-        "print(len(mods), bad)\n"
+        "print(sum(m in sys.modules for m in mods), bad)\n"
         "sys.exit(1 if bad else 0)\n"
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
     assert out.returncode == 0, out.stdout + out.stderr
-    assert int(out.stdout.split()[0]) >= len(ONBOARD)
+    assert int(out.stdout.split()[0]) == len(ONBOARD)  # every onboard module did import

@@ -40,15 +40,31 @@ def test_a_person_standing_in_the_corridor_blocks_it():
 
 
 def test_a_person_walking_away_ahead_is_followed_at_a_distance():
-    # Walks the corridor from x = 2.5 to 5.7 and back at 0.3 m/s; the robot can follow behind
-    # and must wait for the return: feasible, but slower than the empty corridor.
-    walker = PersonPath(((2.5, 1.5), (5.7, 1.5)), speed=0.3, loop=False)
+    # A slow walker (0.1 m/s) leads the robot down the 0.8 m corridor and leaves it at the far
+    # end: the robot cannot pass, so it follows at least 0.5 m + radii behind and arrives later
+    # than in the empty corridor, no earlier than the walker's lead allows.
+    walker = PersonPath(((2.5, 1.5), (5.9, 1.5), (5.9, 2.9)), speed=0.1, loop=False)
     w = Walkers([walker])
-    res = reachable(corridor([walker]), (1.0, 1.5), (2.0, 1.5), w, 60.0)
-    assert res.feasible
-    far = reachable(corridor([walker]), (1.0, 1.5), (5.0, 1.5), w, 200.0)
-    empty = reachable(corridor(), (1.0, 1.5), (5.0, 1.5), Walkers([]), 200.0)
-    assert not far.feasible or far.time_s > empty.time_s
+    res = reachable(corridor([walker]), (1.0, 1.5), (4.0, 1.5), w, 120.0)
+    empty = reachable(corridor(), (1.0, 1.5), (4.0, 1.5), Walkers([]), 120.0)
+    assert res.feasible and empty.feasible
+    assert res.time_s > empty.time_s + 5.0
+    # Following: the robot's centre stays 0.5 m + person radius + footprint behind the walker.
+    gap = OracleConfig().moving_clear_m + walker.radius + OracleConfig().footprint_m
+    reach_x = 4.0 - OracleConfig().goal_tol_m
+    assert res.time_s >= (reach_x + gap - 2.5) / 0.1 - 1.0
+
+
+def test_a_pacer_in_a_corridor_too_narrow_to_pass_blocks_the_far_end():
+    # The same corridor, with a pacer between x = 2.5 and 5.7: whatever the robot does, the
+    # pacer walks back through every point beyond 2.5 m, and a 0.8 m corridor leaves no room
+    # to stand aside, so the far goal is out of reach while a goal short of 2.5 m is not.
+    pacer = PersonPath(((2.5, 1.5), (5.7, 1.5)), speed=0.3, loop=False)
+    w = Walkers([pacer])
+    far = reachable(corridor([pacer]), (1.0, 1.5), (5.0, 1.5), w, 200.0)
+    assert not far.feasible and far.time_s is None
+    near = reachable(corridor([pacer]), (1.0, 1.5), (1.5, 1.5), w, 60.0)
+    assert near.feasible
 
 
 def test_start_inside_a_plants_clearance_is_reported():

@@ -4,7 +4,6 @@
 from __future__ import annotations
 
 import math
-import time
 
 import numpy as np
 import pytest
@@ -118,15 +117,19 @@ def test_walkway_cost_changes_the_path_and_cache_follows_grid_content():
     assert astar(grid, (0.25, 1.05), (2.75, 1.05)) is None  # unreachable
 
 
-def test_astar_is_fast_on_a_long_demo_query():
+def test_cached_search_repeats_the_reference_on_a_long_demo_query():
+    # The search's cost is measured by the benchmarks (bench runtime, bench sim), not here:
+    # this checks that the cached graph, built by the first query, answers later ones exactly.
     fm = load_field(DEMO_FIELD)
     grid = build_grid(fm, inflation=0.2)
-    astar(grid, (0.8, 0.8), (9.0, 7.0))  # builds and caches the graph
-    t = time.perf_counter()
-    for _ in range(5):
-        astar(grid, (0.8, 0.8), (9.0, 7.0))
-    per_call = (time.perf_counter() - t) / 5
-    assert per_call < 0.015  # reference A*: about 20 ms here; the cached search about 1 ms
+    ref = astar_reference(grid, (0.8, 0.8), (9.0, 7.0))
+    first = astar(grid, (0.8, 0.8), (9.0, 7.0))  # builds and caches the graph
+    assert ref is not None and np.array_equal(first, ref)
+    for _ in range(3):
+        assert np.array_equal(astar(grid, (0.8, 0.8), (9.0, 7.0)), ref)
+    assert np.array_equal(
+        astar(grid, (9.0, 7.0), (0.8, 0.8)), astar_reference(grid, (9.0, 7.0), (0.8, 0.8))
+    )
 
 
 def test_lookahead_point_matches_the_segment_walk():

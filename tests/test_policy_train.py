@@ -68,7 +68,6 @@ def test_algorithms_learn_toy_task(tmp_path, algo, lr):
 
 def test_agent_state_roundtrip_continues_identically():
     cfg = TD3Config(hidden=(32, 32), batch_size=16)
-    rng = np.random.default_rng(0)
     batches = [
         {
             "obs": torch.randn(16, 4),
@@ -92,7 +91,6 @@ def test_agent_state_roundtrip_continues_identically():
         assert torch.equal(p, q)
     for p, q in zip(a.critic2_t.parameters(), b_agent.critic2_t.parameters(), strict=True):
         assert torch.equal(p, q)
-    assert rng is not None
 
 
 @pytest.mark.parametrize("algo", ["td3", "ddpg"])

@@ -10,6 +10,7 @@ from ugv_stack.global_planner import walkway_mask
 from ugv_stack.messages import Goal, Pose2D
 from ugv_stack.planning import build_grid
 from ugv_stack.policy.observation import DEFAULT_LAYOUT
+from ugv_stack.runtime import RuntimeConfig
 
 
 class Straight:
@@ -21,9 +22,16 @@ class Straight:
         return 0.22, 0.0
 
 
-def test_blocked_robot_backs_up_and_turns_then_fails_blocked():
+def _drive_at_stone(config=None):
     # Facing the stone at (2, 3.2) r 0.15 from 0.5 m; the goal is behind it.
-    s = SilSession(ARENA, Straight(), start=Pose2D(2.0, 2.55, math.pi / 2), seed=0, mode="static")
+    s = SilSession(
+        ARENA,
+        Straight(),
+        start=Pose2D(2.0, 2.55, math.pi / 2),
+        seed=0,
+        mode="static",
+        config=config,
+    )
     s.set_goal(Goal("g", 2.0, 3.75, "stone-goal"))
     cmds, outcome = [], None
     for _ in range(1500):
@@ -31,13 +39,30 @@ def test_blocked_robot_backs_up_and_turns_then_fails_blocked():
         cmds.append((out.cmd.v, out.cmd.w, out.decision.rule if out.decision else ""))
         if outcome:
             break
-    rt = s.runtime
     s.close()
+    return s, cmds, outcome
+
+
+def test_blocked_robot_backs_up_and_turns_then_gets_round():
+    # A policy that only ever drives straight at the stone: the recovery manoeuvres (back up,
+    # turn in place) leave it at angles from which straight ahead passes the stone.
+    s, cmds, outcome = _drive_at_stone()
     assert not s.contacts  # the supervisor kept it off the stone
-    assert rt.recoveries >= 2
+    assert s.runtime.recoveries >= 2
     assert any(v < 0 for v, _, _ in cmds)  # backed up
     assert any(v == 0 and abs(w) > 0.1 for v, w, _ in cmds)  # turned in place
-    assert outcome in ("failed:blocked", "sprayed", "failed:time_limit")
+    assert outcome == "sprayed"
+
+
+def test_a_robot_still_blocked_after_its_recoveries_fails_the_goal_blocked():
+    # No recoveries allowed: the first time the stone holds it for recovery_after_s the goal
+    # fails with the reason "blocked" instead of waiting for the time limit.
+    cfg = RuntimeConfig(max_recoveries=0)
+    s, cmds, outcome = _drive_at_stone(cfg)
+    assert outcome == "failed:blocked"
+    assert not s.contacts and s.runtime.recoveries == 0
+    assert len(cmds) * 0.1 < 3 * cfg.recovery_after_s + 5.0  # long before any time limit
+    assert not any(v < 0 for v, _, _ in cmds)  # it never backed up
 
 
 def test_walkway_mask_covers_people_lines_only():
