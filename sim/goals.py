@@ -15,6 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ugv_stack.errors import TaskError
 from ugv_stack.field import FieldMap
 from ugv_stack.messages import Pose2D
 from ugv_stack.planning import Grid, astar, path_length, subgoal_in_sight
@@ -81,7 +82,7 @@ def sample_task(
     Raises RuntimeError when no task is found within ``tries`` draws.
     """
     if len(fm.plants) == 0 and goal is None:
-        raise RuntimeError(f"field {fm.name!r} has no plants to spray")
+        raise TaskError(f"field {fm.name!r} has no plants to spray")
     for _ in range(tries):
         if goal is None:
             k = int(rng.integers(len(fm.plants)))
@@ -108,7 +109,7 @@ def sample_task(
             return Task(k, crop_id, g, s, path, length)
         if goal is not None and start is not None:
             break
-    raise RuntimeError(f"could not place a reachable task in field {fm.name!r}")
+    raise TaskError(f"could not place a reachable task in field {fm.name!r}")
 
 
 def _nearest_plant(fm: FieldMap, xy: tuple[float, float]) -> int:

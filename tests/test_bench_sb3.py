@@ -82,8 +82,11 @@ def test_missing_sb3_is_a_one_line_error(monkeypatch, capsys):
     "args", [["--minutes", "0"], ["--eval-episodes", "0"], ["--eval-every-min", "-1"]]
 )
 def test_bad_budget_is_rejected(args, capsys):
-    assert main(["bench", "sb3", *args]) == 2
-    assert args[0] in capsys.readouterr().err
+    with pytest.raises(SystemExit) as e:  # argparse's check of the flag, before any work
+        main(["bench", "sb3", *args])
+    assert e.value.code == 2
+    err = capsys.readouterr().err.strip()
+    assert args[0] in err and len(err.splitlines()) == 1
 
 
 @pytest.mark.slow

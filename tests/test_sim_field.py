@@ -9,7 +9,7 @@ import pytest
 
 from sim.goals import SPRAY_CLEARANCE_M, START_CLEARANCE_M, sample_task, spray_point
 from sim.people import Walkers
-from ugv_stack.errors import FieldMapError
+from ugv_stack.errors import FieldMapError, TaskError
 from ugv_stack.field import DEMO_FIELD, load_field
 from ugv_stack.fieldgen import generate_field
 from ugv_stack.planning import build_grid
@@ -105,7 +105,7 @@ def test_tasks_have_clear_spray_points_and_starts():
             assert np.hypot(*np.subtract(g, p)) < 0.7
             assert np.allclose(task.path[0], (task.start.x, task.start.y))
             assert np.allclose(task.path[-1], g)
-    with pytest.raises(RuntimeError, match="no plants"):
+    with pytest.raises(TaskError, match="no plants"):
         fm = generate_field(3)
         fm.crop_rows.clear()
         fm.__post_init__()

@@ -12,6 +12,7 @@ import importlib
 import sys
 
 from ugv_stack import __version__
+from ugv_stack.commands.argtypes import OneLineParser
 from ugv_stack.errors import UserError
 
 # Top-level commands: name -> module with register(subparsers).
@@ -46,7 +47,7 @@ def _load(modname: str):
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(
+    p = OneLineParser(
         prog="ugv-stack",
         description="Sim-to-real stack for an agricultural TurtleBot3: simulate, train, export, run.",
     )

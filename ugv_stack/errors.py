@@ -15,3 +15,7 @@ class FieldMapError(UserError):
 
 class ModelError(UserError):
     """An ONNX model or its card is missing, corrupt or does not match the runtime."""
+
+
+class TaskError(UserError):
+    """No task can be placed on a field map (no plants to spray, or none reachable)."""

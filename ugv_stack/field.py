@@ -367,6 +367,8 @@ def load_field(path: str | Path) -> FieldMap:
         mark = getattr(e, "problem_mark", None)
         where = f" at line {mark.line + 1}" if mark else ""
         raise FieldMapError(f"{path}: not valid YAML{where}") from None
+    except UnicodeDecodeError as e:
+        raise FieldMapError(f"{path}: not a text file (not UTF-8 at byte {e.start})") from None
     try:
         return field_from_dict(doc, str(path))
     except FieldMapError as e:

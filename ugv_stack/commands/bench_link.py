@@ -19,14 +19,18 @@ import time
 import uuid
 from pathlib import Path
 
+from ugv_stack.commands.argtypes import nonneg, positive_int
+
 P99_TARGET_MS = 20.0
 
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("link", help="goal link: ack latency with fsync, 1000-goal burst, telemetry")
-    p.add_argument("--goals", type=int, default=1000, help="burst size (default 1000)")
-    p.add_argument("--latency-goals", type=int, default=300, help="goals sent one at a time")
-    p.add_argument("--telemetry-s", type=float, default=3.0, help="extra quiet telemetry time [s]")
+    p.add_argument("--goals", type=positive_int, default=1000, help="burst size (default 1000)")
+    p.add_argument(
+        "--latency-goals", type=positive_int, default=300, help="goals sent one at a time"
+    )
+    p.add_argument("--telemetry-s", type=nonneg, default=3.0, help="extra quiet telemetry time [s]")
     p.add_argument("--dir", default=None, help="work directory (default: a temp dir under runs/)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=_run)

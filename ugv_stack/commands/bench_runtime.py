@@ -15,12 +15,14 @@ from __future__ import annotations
 import argparse
 import json
 
+from ugv_stack.commands.argtypes import nonneg_int
+
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("runtime", help="per-tick latency of the onboard loop")
     p.add_argument("--model", default=None, help="ONNX model (default: the shipped one)")
     p.add_argument("--policy", choices=["onnx", "heuristic"], default="onnx")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=nonneg_int, default=0)
     p.add_argument(
         "--runs",
         type=int,
@@ -156,6 +158,8 @@ def _run(a: argparse.Namespace) -> int:
                 f"bench runtime: --goals must be between 1 and {len(goals)}, got {a.goals}"
             )
         goals = goals[: a.goals]
+    if a.policy == "heuristic" and a.model:
+        raise UserError("--model: not used with --policy heuristic; give one or the other")
     if a.policy == "heuristic":
         from ugv_stack.policy.heuristic import HeadingPolicy
 
@@ -167,6 +171,10 @@ def _run(a: argparse.Namespace) -> int:
     from sim.sil import run_mission
     from ugv_stack.commands.machine import reference_line, reference_ms
 
+    if a.out:  # before the work: an unwritable folder is an error now, not after the runs
+        from pathlib import Path
+
+        Path(a.out).mkdir(parents=True, exist_ok=True)
     ref_before = reference_ms()
     runs, ticks_us = [], []
     for _ in range(a.runs):

@@ -30,6 +30,7 @@ from collections import Counter
 from collections.abc import Callable
 from pathlib import Path
 
+from ugv_stack.commands.argtypes import nonneg_int, positive, positive_int
 from ugv_stack.errors import UserError
 
 THRESHOLDS = (0.5, 0.8)
@@ -40,15 +41,17 @@ SB3_MISSING = (
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("sb3", help="our TD3 vs Stable-Baselines3 TD3: success vs wall time")
-    p.add_argument("--minutes", type=float, default=10.0, help="training budget for each [min]")
+    p.add_argument("--minutes", type=positive, default=10.0, help="training budget for each [min]")
     p.add_argument("--mode", choices=["static", "dynamic"], default="static")
-    p.add_argument("--eval-every-min", type=float, default=2.0, help="evaluation period [min]")
-    p.add_argument("--eval-episodes", type=int, default=30)
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--max-path-m", type=float, default=None, help="cap task path length [m]")
-    p.add_argument("--sb3-reward-scale", type=float, default=None, help="default: ours (0.1)")
+    p.add_argument("--eval-every-min", type=positive, default=2.0, help="evaluation period [min]")
+    p.add_argument("--eval-episodes", type=positive_int, default=30)
+    p.add_argument("--seed", type=nonneg_int, default=0)
+    p.add_argument("--max-path-m", type=positive, default=None, help="cap task path length [m]")
+    p.add_argument("--sb3-reward-scale", type=positive, default=None, help="default: ours (0.1)")
     p.add_argument("--sb3-vec", choices=["dummy", "subproc"], default="dummy")
-    p.add_argument("--sb3-threads", type=int, default=1, help="torch threads (ours uses 1)")
+    p.add_argument(
+        "--sb3-threads", type=positive_int, default=1, help="torch threads (ours uses 1)"
+    )
     p.add_argument("--json", action="store_true", help="print the result as one JSON object")
     p.add_argument("--out", default=None, help="write OUT/sb3_vs_ours.json and .png")
     p.set_defaults(func=_run)

@@ -18,6 +18,7 @@ import sys
 from collections import Counter
 from pathlib import Path
 
+from ugv_stack.commands.argtypes import nonneg_int
 from ugv_stack.errors import UserError
 from ugv_stack.stats import wilson_interval
 
@@ -44,7 +45,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--policy", choices=["onnx", "heuristic"], default="onnx")
     p.add_argument("--episodes", type=int, default=300)
     p.add_argument("--mode", choices=["static", "dynamic"], default="dynamic")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=nonneg_int, default=0)
     p.add_argument("--workers", type=int, default=2)
     p.add_argument("--supervisor", choices=sorted(CONDITIONS), default="both")
     p.add_argument(
@@ -620,6 +621,8 @@ def _parse_only(text: str | None) -> list[int] | None:
 
 
 def _run(a: argparse.Namespace) -> int:
+    if a.out:  # before the work: an unwritable folder is an error now, not after an hour
+        Path(a.out).mkdir(parents=True, exist_ok=True)
     summary, records = run_bench(
         policy=a.policy,
         model=a.model,

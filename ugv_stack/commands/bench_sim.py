@@ -12,12 +12,14 @@ import json
 import platform
 import time
 
+from ugv_stack.commands.argtypes import nonneg_int
+
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("sim", help="simulator control steps per second (static and dynamic)")
     p.add_argument("--steps", type=int, default=5000, help="control steps per mode (default 5000)")
     p.add_argument("--scans", type=int, default=3000, help="LiDAR scans to time (default 3000)")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=nonneg_int, default=0)
     p.add_argument("--json", action="store_true", help="print JSON")
     p.set_defaults(func=_bench)
 

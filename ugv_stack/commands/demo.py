@@ -25,6 +25,7 @@ import sys
 import time
 from pathlib import Path
 
+from ugv_stack.commands.argtypes import nonneg_int, positive
 from ugv_stack.errors import UserError
 from ugv_stack.messages import Goal, Pose2D
 
@@ -42,7 +43,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--field", help="field YAML (default deploy/fields/demo_field.yaml)")
     p.add_argument("--goals", help="goals JSON/GeoJSON (default deploy/fields/demo_goals.geojson)")
     p.add_argument("--model", help="ONNX policy (default: the shipped td3_farm.onnx)")
-    p.add_argument("--seed", type=int, default=0, help="simulation seed")
+    p.add_argument("--seed", type=nonneg_int, default=0, help="simulation seed")
     p.add_argument("--mode", choices=["static", "dynamic"], default="dynamic")
     p.add_argument("--no-supervisor", action="store_true", help="run the raw policy (unsafe)")
     p.add_argument("--gui", action="store_true", help="show the pybullet window (needs a display)")
@@ -50,7 +51,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--in-process", action="store_true", help="run the runtime in this process, no zenoh link"
     )
-    p.add_argument("--timeout", type=float, default=600.0, help="give up after this many seconds")
+    p.add_argument(
+        "--timeout", type=positive, default=600.0, help="give up after this many seconds"
+    )
     p.set_defaults(func=_run)
 
 
@@ -62,9 +65,11 @@ def load_goals_file(path: str | Path, fm, now: float | None = None) -> list[Goal
     p = Path(path)
     if not p.is_file():
         raise UserError(f"{p}: goals file not found")
+    from ugv_stack.goals.schema import strict_loads
+
     try:
-        body = json.loads(p.read_text())
-    except (json.JSONDecodeError, UnicodeDecodeError) as e:
+        body = strict_loads(p.read_text())
+    except (ValueError, UnicodeDecodeError) as e:
         raise UserError(f"{p}: not valid JSON ({e})") from None
     now = time.time() if now is None else now
     goals = []
@@ -185,11 +190,19 @@ def _run_in_process(a: argparse.Namespace, fm, goals) -> int:
     return print_report(report, out_dir, a.json)
 
 
+def demo_status(report: dict) -> int:
+    """The demo's exit status: 1 if it gave up before the goals ended, or touched a plant, or
+    touched a person while moving; else 0 (goals that failed with a reason are reported, not
+    errors)."""
+    unsafe = report["plant_contacts"] or report["person_contacts_while_moving"]
+    return 1 if report.get("gave_up") or unsafe else 0
+
+
 def print_report(report: dict, out_dir: Path, as_json: bool) -> int:
-    """The final table of a demo run."""
+    """The final table of a demo run; returns :func:`demo_status`."""
     if as_json:
         print(json.dumps(report))
-        return 0
+        return demo_status(report)
     print(f"{'#':<3}{'crop':<9}{'outcome':<22}{'time [s]':>9}{'path [m]':>10}{'error [m]':>10}")
     for i, g in enumerate(report["goals"], 1):
         print(
@@ -211,4 +224,6 @@ def print_report(report: dict, out_dir: Path, as_json: bool) -> int:
             f"max {pe['max']:.3f} m"
         )
     print(f"wrote {out_dir / 'report.json'} and {out_dir / 'trajectory.png'}")
-    return 0
+    if report.get("gave_up"):
+        print("the demo gave up before every goal had ended (--timeout)")
+    return demo_status(report)

@@ -87,6 +87,7 @@ def run_linked(a, fm, goals) -> int:
         cmd += ["--model", str(a.model)]
     if a.no_supervisor:
         cmd += ["--no-supervisor"]
+    gave_up = False  # the --timeout ran out before every goal had ended
     t0 = time.perf_counter()
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
@@ -150,6 +151,7 @@ def run_linked(a, fm, goals) -> int:
                 break
             if time.monotonic() > deadline:
                 print(f"\ngiving up after {a.timeout:.0f} s", file=sys.stderr)
+                gave_up = True
                 break
             time.sleep(0.1)
         if tty:
@@ -183,5 +185,6 @@ def run_linked(a, fm, goals) -> int:
     }
     report["model"] = str(a.model or "ugv_stack/policy/models/td3_farm.onnx")
     report["wall_s"] = round(time.perf_counter() - t0, 1)
+    report["gave_up"] = gave_up
     rep_path.write_text(json.dumps(report, indent=2) + "\n")
     return print_report(report, out_dir, a.json)

@@ -5,6 +5,8 @@ from __future__ import annotations
 import argparse
 import json
 
+from ugv_stack.commands.argtypes import nonneg_int
+
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
@@ -20,7 +22,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--mode", choices=["static", "dynamic"], default="dynamic")
     p.add_argument("--episodes", type=int, default=100)
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=nonneg_int, default=0)
     p.add_argument("--workers", type=int, default=2, help="worker processes")
     p.add_argument(
         "--shield",

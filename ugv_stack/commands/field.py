@@ -5,6 +5,8 @@ from __future__ import annotations
 import argparse
 import json
 
+from ugv_stack.commands.argtypes import nonneg_int
+
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("field", help="validate or generate field maps")
@@ -14,7 +16,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     c.add_argument("--json", action="store_true", help="print a JSON summary")
     c.set_defaults(func=_check)
     g = fsub.add_parser("generate", help="write a seeded procedural field as YAML")
-    g.add_argument("--seed", type=int, required=True)
+    g.add_argument("--seed", type=nonneg_int, required=True)
     g.add_argument("--out", required=True)
     g.set_defaults(func=_generate)
 

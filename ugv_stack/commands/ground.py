@@ -13,6 +13,7 @@ import time
 import uuid
 from pathlib import Path
 
+from ugv_stack.commands.argtypes import finite, nonneg_int, positive
 from ugv_stack.errors import UserError
 
 GOAL_NS = uuid.UUID("6f1d3c2e-8a43-5b7e-9a51-3f0c6d9e2b10")  # uuid5 namespace for file goals
@@ -30,7 +31,7 @@ def _common(p: argparse.ArgumentParser, *, key: bool = True) -> None:
         p.add_argument(
             "--key", default=None, help="key file (default ~/.config/ugv-stack/keys/ROBOT.key)"
         )
-    p.add_argument("--timeout", type=float, default=5.0, metavar="S", help="reply timeout [s]")
+    p.add_argument("--timeout", type=positive, default=5.0, metavar="S", help="reply timeout [s]")
     p.add_argument("--json", action="store_true", help="machine-readable output")
     add_session_args(p, connect=[DEFAULT_ENDPOINT])
 
@@ -40,16 +41,16 @@ def register(sub: argparse._SubParsersAction) -> None:
     gsub = p.add_subparsers(dest="ground_cmd", metavar="ACTION", required=True)
 
     s = gsub.add_parser("send", help="send goals (one from flags, or a JSON / GeoJSON file)")
-    s.add_argument("--x", type=float, help="spray point x [m], field frame")
-    s.add_argument("--y", type=float, help="spray point y [m], field frame")
-    s.add_argument("--lat", type=float, help="spray point latitude [deg], WGS84")
-    s.add_argument("--lon", type=float, help="spray point longitude [deg], WGS84")
+    s.add_argument("--x", type=finite, help="spray point x [m], field frame")
+    s.add_argument("--y", type=finite, help="spray point y [m], field frame")
+    s.add_argument("--lat", type=finite, help="spray point latitude [deg], WGS84")
+    s.add_argument("--lon", type=finite, help="spray point longitude [deg], WGS84")
     s.add_argument("--crop-id", help="plant id, e.g. R3-P17")
     s.add_argument("--priority", type=int, default=0, help="0..100, higher first (default 0)")
     s.add_argument("--disease", default="", help="disease label from image processing")
-    s.add_argument("--confidence", type=float, default=1.0, help="label confidence in [0, 1]")
+    s.add_argument("--confidence", type=finite, default=1.0, help="label confidence in [0, 1]")
     s.add_argument("--goal-id", default=None, help="UUID (default: a new one)")
-    s.add_argument("--expires-in", type=float, default=None, metavar="S", help="expiry [s]")
+    s.add_argument("--expires-in", type=positive, default=None, metavar="S", help="expiry [s]")
     s.add_argument("--file", default=None, help="goals.json (goal list) or goals.geojson")
     _common(s)
     s.set_defaults(func=_send)
@@ -61,13 +62,13 @@ def register(sub: argparse._SubParsersAction) -> None:
 
     w = gsub.add_parser("watch", help="live table of goals and telemetry")
     w.add_argument("--once", action="store_true", help="print one snapshot and exit")
-    w.add_argument("--duration", type=float, default=None, metavar="S", help="stop after S s")
-    w.add_argument("--interval", type=float, default=0.5, metavar="S", help="refresh period")
+    w.add_argument("--duration", type=positive, default=None, metavar="S", help="stop after S s")
+    w.add_argument("--interval", type=positive, default=0.5, metavar="S", help="refresh period")
     _common(w, key=False)
     w.set_defaults(func=_watch)
 
     h = gsub.add_parser("history", help="status changes after sequence number N")
-    h.add_argument("--since", type=int, default=0, metavar="N")
+    h.add_argument("--since", type=nonneg_int, default=0, metavar="N")
     _common(h, key=False)
     h.set_defaults(func=_history)
 
@@ -122,13 +123,17 @@ def _fill(g: dict, created_at: float, geometry: object = None) -> dict:
 
 def load_goal_file(path: str | Path) -> dict | list[dict]:
     """A goal list / ``{"goals": [...]}`` (-> list) or a FeatureCollection (-> dict)."""
+    from ugv_stack.goals.schema import strict_loads
+
     path = Path(path)
     if not path.is_file():
         raise UserError(f"{path}: goal file not found")
     try:
-        doc = json.loads(path.read_text())
-    except (UnicodeDecodeError, json.JSONDecodeError) as e:
-        where = f" at line {e.lineno}" if isinstance(e, json.JSONDecodeError) else ""
+        doc = strict_loads(path.read_text())
+    except (UnicodeDecodeError, ValueError) as e:
+        where = f" at line {e.lineno}" if isinstance(e, json.JSONDecodeError) else f" ({e})"
+        if isinstance(e, UnicodeDecodeError):
+            where = " (not UTF-8)"
         raise UserError(f"{path}: not valid JSON{where}") from None
     mtime = path.stat().st_mtime
     if isinstance(doc, dict) and doc.get("type") == "FeatureCollection":
@@ -172,7 +177,14 @@ def _require_robot(client, a: argparse.Namespace) -> None:
         )
 
 
+_GOAL_FLAGS = ("x", "y", "lat", "lon", "crop_id", "disease", "goal_id", "expires_in")
+
+
 def _send(a: argparse.Namespace) -> int:
+    if a.file:
+        given = [f"--{k.replace('_', '-')}" for k in _GOAL_FLAGS if getattr(a, k) not in (None, "")]
+        if given:
+            raise UserError(f"--file sends the file's goals; {', '.join(given)} would be ignored")
     goals = load_goal_file(a.file) if a.file else goals_from_flags(a, time.time())
     session, client = _client(a, need_key=True)
     try:
@@ -311,7 +323,7 @@ def _watch(a: argparse.Namespace) -> int:
                 while table.telemetry is None and time.monotonic() < deadline:
                     time.sleep(0.05)
             _show(table, a, alive, tty)
-            return 0
+            return 0 if alive else 1  # a script can tell "no robot answered" from a snapshot
         follower = client.follow_status(table.on_status)
         end = None if a.duration is None else time.monotonic() + a.duration
         while end is None or time.monotonic() < end:

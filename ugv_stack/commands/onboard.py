@@ -22,6 +22,7 @@ import threading
 import time
 from pathlib import Path
 
+from ugv_stack.commands.argtypes import nonneg_int
 from ugv_stack.errors import UserError
 from ugv_stack.messages import Pose2D
 
@@ -42,7 +43,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--model", default=None, help="ONNX policy (default: the shipped td3_farm.onnx)")
     p.add_argument("--sim", action="store_true", help="drive the simulated robot (SIL)")
-    p.add_argument("--seed", type=int, default=0, help="simulation seed")
+    p.add_argument("--seed", type=nonneg_int, default=0, help="simulation seed")
     p.add_argument("--sim-mode", choices=["static", "dynamic"], default="dynamic")
     p.add_argument("--start", default="1.1,2.0,0.0", help="start pose x,y,yaw [m, m, rad]")
     p.add_argument("--no-supervisor", action="store_true", help="raw policy (benchmarks only)")
@@ -83,6 +84,16 @@ def _run(a: argparse.Namespace) -> int:
     start = _parse_start(a.start)
     if not fm.inside(start.x, start.y):
         raise UserError(f"--start: ({start.x}, {start.y}) lies outside the field")
+    from ugv_stack.goals.reasons import Reject
+    from ugv_stack.goals.schema import check_reachable
+    from ugv_stack.safety.geometry import BURGER_RADIUS_M
+
+    try:  # the robot must fit where it starts: not on a plant, a stone or the fence
+        check_reachable(fm, start.x, start.y, BURGER_RADIUS_M)
+    except Reject as r:
+        raise UserError(f"--start: {r}") from None
+    if a.out:  # now, not at shutdown: an unwritable folder must not cost the mission's report
+        Path(a.out).mkdir(parents=True, exist_ok=True)
     policy = OnnxPolicy(a.model or DEFAULT_MODEL)
     from sim.sil import SilSession
 

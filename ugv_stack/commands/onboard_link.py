@@ -18,6 +18,8 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
+from ugv_stack.commands.argtypes import nonneg, positive
+
 
 @dataclass
 class LinkHandle:
@@ -104,17 +106,19 @@ def register(sub: argparse._SubParsersAction) -> None:
     s.add_argument(
         "--preempt", action="store_true", help="higher priority pre-empts the active goal"
     )
-    s.add_argument("--max-skew", type=float, default=None, metavar="S", help="clock skew limit [s]")
     s.add_argument(
-        "--telemetry-hz", type=float, default=2.0, help="telemetry rate [Hz] (default 2)"
+        "--max-skew", type=positive, default=None, metavar="S", help="clock skew limit [s]"
+    )
+    s.add_argument(
+        "--telemetry-hz", type=positive, default=2.0, help="telemetry rate [Hz] (default 2)"
     )
     s.add_argument(
         "--dry-run",
         action="store_true",
         help="no robot: work through the queue with a point moving in straight lines",
     )
-    s.add_argument("--dry-run-speed", type=float, default=0.5, metavar="M_S", help="[m/s]")
-    s.add_argument("--dry-run-spray", type=float, default=1.0, metavar="S", help="spray time [s]")
+    s.add_argument("--dry-run-speed", type=positive, default=0.5, metavar="M_S", help="[m/s]")
+    s.add_argument("--dry-run-spray", type=nonneg, default=1.0, metavar="S", help="spray time [s]")
     add_session_args(s, listen=[DEFAULT_ENDPOINT])
     s.set_defaults(func=_serve)
 

@@ -11,6 +11,7 @@ import argparse
 import json
 from pathlib import Path
 
+from ugv_stack.commands.argtypes import nonneg_int
 from ugv_stack.errors import UserError
 
 
@@ -21,7 +22,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     src = e.add_mutually_exclusive_group()
     src.add_argument("--field", help="field YAML file (default: deploy/fields/demo_field.yaml)")
     src.add_argument("--generated", action="store_true", help="use the procedural field of --seed")
-    e.add_argument("--seed", type=int, default=0, help="episode (and generated field) seed")
+    e.add_argument("--seed", type=nonneg_int, default=0, help="episode (and generated field) seed")
     e.add_argument("--mode", choices=["static", "dynamic"], default="dynamic")
     e.add_argument("--policy", choices=["random", "scripted"], default="scripted")
     e.add_argument("--randomize", action="store_true", help="switch on domain randomisation")

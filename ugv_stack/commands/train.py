@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import argparse
 
+from ugv_stack.commands.argtypes import nonneg_int, positive, positive_int
+
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
@@ -12,8 +14,8 @@ def register(sub: argparse._SubParsersAction) -> None:
         description="Train TD3 or DDPG in the pybullet farm. Writes OUT/metrics.csv, "
         "OUT/checkpoints/{algo}_{mode}_{episode}.pt, OUT/reward.png and OUT/outcomes.png.",
     )
-    p.add_argument("--algo", choices=["td3", "ddpg"], default="td3")
-    p.add_argument("--mode", choices=["static", "dynamic"], default="static")
+    p.add_argument("--algo", choices=["td3", "ddpg"], default=None, help="default td3")
+    p.add_argument("--mode", choices=["static", "dynamic"], default=None, help="default static")
     p.add_argument(
         "--preset", choices=["fast", "paper"], default="fast", help="hyperparameter preset"
     )
@@ -24,19 +26,19 @@ def register(sub: argparse._SubParsersAction) -> None:
     budget = p.add_argument_group("budget (at least one)")
     budget.add_argument("--episodes", type=int)
     budget.add_argument("--steps", type=int, help="environment steps")
-    budget.add_argument("--minutes", type=float, help="wall-clock minutes")
-    p.add_argument("--seed", type=int, default=0)
+    budget.add_argument("--minutes", type=positive, help="wall-clock minutes")
+    p.add_argument("--seed", type=nonneg_int, default=0)
     src = p.add_mutually_exclusive_group()
     src.add_argument("--field", metavar="FILE", help="train on one field map")
     src.add_argument("--generated", action="store_true", help="generated fields (default)")
     p.add_argument("--out", default="runs/train", help="output folder")
-    p.add_argument("--checkpoint-every", type=int, default=100, metavar="K")
+    p.add_argument("--checkpoint-every", type=positive_int, default=100, metavar="K")
     p.add_argument(
         "--reward",
         default=None,
         help="reward function by name (default: the preset's: progress for fast, paper for paper)",
     )
-    p.add_argument("--max-path-m", type=float, help="limit start-to-goal path length [m]")
+    p.add_argument("--max-path-m", type=positive, help="limit start-to-goal path length [m]")
     p.add_argument(
         "--walkway",
         action="store_true",
@@ -59,7 +61,9 @@ def register(sub: argparse._SubParsersAction) -> None:
         action="store_true",
         help="train behind the onboard safety supervisor (as the robot runs)",
     )
-    p.add_argument("--workers", type=int, default=1, help="simulator worker processes (0 = inline)")
+    p.add_argument(
+        "--workers", type=nonneg_int, default=1, help="simulator worker processes (0 = inline)"
+    )
     p.add_argument("--set", action="append", metavar="NAME=VALUE", help="override a hyperparameter")
     p.add_argument("--no-progress", action="store_true")
     p.add_argument("--json", action="store_true", help="print a JSON summary")

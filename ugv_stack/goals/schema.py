@@ -56,12 +56,28 @@ def _no_constants(name: str) -> None:
     raise ValueError(f"{name} is not JSON")
 
 
+def _finite_float(text: str) -> float:
+    v = float(text)
+    if not math.isfinite(v):
+        raise ValueError(f"{text} is out of range for a number")
+    return v
+
+
+def strict_loads(text: str) -> Any:
+    """``json.loads`` that refuses what JSON does not have (NaN, Infinity, numbers that overflow
+    to inf) and over-deep nesting: ValueError, RecursionError included, for all of them."""
+    try:
+        return json.loads(text, parse_constant=_no_constants, parse_float=_finite_float)
+    except RecursionError:
+        raise ValueError("nested too deep") from None
+
+
 def parse_json(raw: bytes) -> Any:
     """Decode a payload: ``too_large`` over 64 KiB, ``not_json`` unless strict UTF-8 JSON."""
     if len(raw) > MAX_PAYLOAD_BYTES:
         raise Reject(R.TOO_LARGE, f"{len(raw)} bytes; the limit is {MAX_PAYLOAD_BYTES}")
     try:
-        return json.loads(raw.decode("utf-8"), parse_constant=_no_constants)
+        return strict_loads(raw.decode("utf-8"))
     except UnicodeDecodeError as e:
         raise Reject(R.NOT_JSON, f"not UTF-8 at byte {e.start}") from None
     except json.JSONDecodeError as e:

@@ -99,13 +99,12 @@ def evaluate(spec: EvalSpec, progress: bool = True) -> dict:
     # Fail fast in this process on a bad model, card or field map, before starting workers.
     from ugv_stack.policy.onnx_runner import OnnxPolicy
 
-    OnnxPolicy(spec.model)
-    if spec.field:
-        from ugv_stack.field import load_field
-
-        load_field(spec.field)
+    policy = OnnxPolicy(spec.model)
     kw = env_kwargs(spec)
     seeds = [EVAL_EPISODE_SEED_OFFSET + spec.seed * 100_000 + i for i in range(spec.episodes)]
+    from sim.env import check_env
+
+    check_env({**kw, "layout": runtime_layout(policy.layout, str(spec.model))}, seeds[0])
     chunks = [
         list(c) for c in np.array_split(seeds, max(1, min(spec.workers, len(seeds)) * 8)) if len(c)
     ]

@@ -52,7 +52,11 @@ def parity(model: ScaledActor, onnx_path: Path, layout: ObservationLayout, n: in
 def export(checkpoint: str | Path, out: str | Path, evaluation: dict | None = None) -> dict:
     """Write ``out`` (ONNX) and its card; returns the card."""
     ck = load_checkpoint(checkpoint)
-    model, layout = actor_from_checkpoint(ck)
+    try:
+        model, layout = actor_from_checkpoint(ck)
+    except (KeyError, TypeError, ValueError, RuntimeError) as e:  # torn or foreign contents
+        what = f"missing {e}" if isinstance(e, KeyError) else str(e).splitlines()[0][:120]
+        raise UserError(f"{checkpoint}: not a complete ugv-stack checkpoint ({what})") from None
     out = Path(out)
     if out.suffix != ".onnx":
         raise UserError(f"--out: expected a .onnx path, got {out}")

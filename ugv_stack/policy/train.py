@@ -127,8 +127,32 @@ def _make_config(spec: TrainSpec):
         if not hasattr(cfg, k):
             raise UserError(f"--set: {spec.algo} has no hyperparameter {k!r}")
         cur = getattr(cfg, k)
-        setattr(cfg, k, type(cur)(v) if not isinstance(cur, tuple) else tuple(v))
+        try:
+            val = tuple(int(x) for x in v) if isinstance(cur, tuple) else type(cur)(v)
+        except (TypeError, ValueError):
+            want = (
+                "a list of integers, e.g. [128,128]"
+                if isinstance(cur, tuple)
+                else type(cur).__name__
+            )
+            raise UserError(f"--set {k}: expected {want}, got {v!r}") from None
+        if isinstance(val, float) and not math.isfinite(val):
+            raise UserError(f"--set {k}: must be finite, got {v!r}")
+        if k in _POSITIVE and not all(x > 0 for x in (val if isinstance(val, tuple) else (val,))):
+            raise UserError(f"--set {k}: must be > 0, got {v!r}")
+        setattr(cfg, k, val)
+    if cfg.batch_size > cfg.buffer_size:
+        raise UserError(
+            f"--set: batch_size {cfg.batch_size} is larger than buffer_size {cfg.buffer_size}"
+        )
     return cfg
+
+
+# Hyperparameters that must be > 0 (others, e.g. expl_noise or grad_clip, may be 0 = off).
+_POSITIVE = {
+    "actor_lr", "critic_lr", "tau", "gamma", "buffer_size", "batch_size", "hidden",
+    "policy_delay", "n_envs", "reward_scale", "updates_per_step",
+}  # fmt: skip
 
 
 def load_checkpoint(path: str | Path) -> dict:
@@ -192,6 +216,9 @@ class Trainer:
                 get_reward(kw["reward"])  # here, not as a traceback in a worker process
             except ValueError as e:
                 raise UserError(f"--reward: {e}") from None
+            from sim.env import check_env
+
+            check_env(kw, spec.seed)  # a bad field is one line here, not a worker's traceback
             env_fns = [functools.partial(make_farm_env, **kw) for _ in range(n_envs)]
         self.env_fns = list(env_fns)
         n_envs = len(self.env_fns)
@@ -448,9 +475,22 @@ def spec_from_args(a) -> TrainSpec:
             raise UserError(f"--{name}: must be > 0, got {v}")
     if a.field and not Path(a.field).is_file():
         raise UserError(f"--field: {a.field}: file not found")
+    if a.resume and a.init:
+        raise UserError(
+            "--resume continues a run (its weights, optimiser and settings); --init starts a "
+            "new run from a checkpoint's weights: give one of them"
+        )
+    if a.resume and (a.algo or a.mode):
+        old = load_checkpoint(a.resume)["spec"]
+        for flag, given in (("algo", a.algo), ("mode", a.mode)):
+            if given and given != old.get(flag):
+                raise UserError(
+                    f"--{flag} {given}: {a.resume} is a {old.get(flag)} run; --resume continues "
+                    f"it as it was (start a new run with --init to change --{flag})"
+                )
     return TrainSpec(
-        algo=a.algo,
-        mode=a.mode,
+        algo=a.algo or "td3",
+        mode=a.mode or "static",
         preset=a.preset,
         seed=a.seed,
         out=a.out,

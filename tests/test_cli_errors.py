@@ -1,0 +1,140 @@
+"""User mistakes on the command line: one line on stderr naming the problem, no traceback,
+no work started. Each case here is one a person made or could make."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+from ugv_stack.cli import main
+from ugv_stack.commands import argtypes
+from ugv_stack.commands.demo import demo_status
+
+
+def one_line_error(capsys, *needles: str) -> str:
+    err = capsys.readouterr().err.strip()
+    lines = [ln for ln in err.splitlines() if not ln.startswith("pybullet build time")]
+    assert len(lines) == 1 and "Traceback" not in err, err
+    assert lines[0].startswith("ugv-stack") and " error: " in lines[0], err
+    for n in needles:
+        assert n in lines[0], (n, lines[0])
+    return lines[0]
+
+
+@pytest.mark.parametrize(
+    "argv, needles",
+    [
+        (["sim", "episode", "--seed", "-5"], ["--seed", ">= 0"]),
+        (["eval", "--seed", "-100"], ["--seed"]),
+        (["ground", "send", "--x", "nan", "--y", "1", "--crop-id", "a"], ["--x", "finite"]),
+        (["ground", "send", "--timeout", "inf", "--x", "1"], ["--timeout"]),
+        (["ground", "watch", "--interval", "0"], ["--interval", "> 0"]),
+        (["link", "serve", "--max-skew", "-5"], ["--max-skew"]),
+        (["train", "--minutes", "-1"], ["--minutes"]),
+        (["train", "--checkpoint-every", "0", "--steps", "9"], ["--checkpoint-every"]),
+        (["demo", "--timeout", "-1"], ["--timeout"]),
+        (["bench", "link", "--telemetry-s", "nan"], ["--telemetry-s"]),
+        (["train", "--algo", "foo"], ["--algo", "invalid choice"]),
+    ],
+)
+def test_bad_numbers_and_choices_are_argparse_one_liners(argv, needles, capsys):
+    with pytest.raises(SystemExit) as e:
+        main(argv)
+    assert e.value.code == 2
+    line = one_line_error(capsys, *needles)
+    assert "--help" in line  # points at the usage instead of printing it
+
+
+def test_argtypes_accept_what_they_promise():
+    assert argtypes.finite("-2.5") == -2.5 and argtypes.positive("1e-3") == 1e-3
+    assert argtypes.nonneg("0") == 0.0 and argtypes.nonneg_int("0") == 0
+    assert argtypes.positive_int("3") == 3
+    for f, bad in [
+        (argtypes.finite, "inf"),
+        (argtypes.positive, "0"),
+        (argtypes.nonneg, "-0.1"),
+        (argtypes.nonneg_int, "1.5"),
+        (argtypes.positive_int, "0"),
+    ]:
+        with pytest.raises(Exception, match="must be|expected"):
+            f(bad)
+
+
+@pytest.mark.parametrize("text", ['[{"x": NaN, "y": 1}]', '[{"x": 1e999, "y": 1}]', "[" * 50_000])
+def test_goal_files_that_are_not_json_are_refused_by_send_and_demo(tmp_path, capsys, text):
+    f = tmp_path / "goals.json"
+    f.write_text(text + ("]" * 50_000 if text.startswith("[[") else ""))
+    assert main(["ground", "send", "--file", str(f), "--timeout", "1"]) == 2
+    one_line_error(capsys, "goals.json", "not valid JSON")
+    assert main(["demo", "--goals", str(f), "--out", str(tmp_path / "d")]) == 2
+    one_line_error(capsys, "goals.json", "not valid JSON")
+
+
+def test_send_refuses_a_file_and_goal_flags_together(capsys):
+    argv = ["ground", "send", "--file", "deploy/fields/demo_goals.geojson", "--x", "2"]
+    assert main([*argv, "--y", "2", "--crop-id", "a"]) == 2
+    one_line_error(capsys, "--file", "--x, --y, --crop-id")
+
+
+def test_a_field_file_that_is_not_text_is_named(tmp_path, capsys):
+    f = tmp_path / "field.yaml"
+    f.write_bytes(b"\xff\xfe\x00garbage")
+    assert main(["field", "check", str(f)]) == 2
+    one_line_error(capsys, "field.yaml", "not a text file")
+
+
+def test_train_rejects_bad_settings_before_any_worker(tmp_path, capsys):
+    out = str(tmp_path / "run")
+    for sets, needle in [
+        (["actor_lr=abc"], "--set actor_lr"),
+        (["hidden=abc"], "--set hidden"),
+        (["n_envs=0"], "--set n_envs: must be > 0"),
+        (["buffer_size=-1"], "--set buffer_size"),
+        (["batch_size=512", "buffer_size=100"], "batch_size 512 is larger"),
+        (["actor_lr=NaN"], "must be finite"),
+    ]:
+        argv = ["train", "--steps", "9", "--out", out]
+        for s in sets:
+            argv += ["--set", s]
+        assert main(argv) == 2
+        one_line_error(capsys, needle)
+
+
+def test_train_on_a_field_with_nothing_to_spray_is_one_line(tmp_path, capsys):
+    f = tmp_path / "bare.yaml"
+    f.write_text("name: bare\nsize: [3, 3]\ncrop_rows: []\n")
+    assert main(["train", "--steps", "9", "--field", str(f), "--out", str(tmp_path / "r")]) == 2
+    one_line_error(capsys, "no plants to spray")
+    assert main(["eval", "--field", str(f), "--episodes", "1", "--workers", "2"]) == 2
+    one_line_error(capsys, "no plants to spray")
+
+
+def test_resume_conflicts_are_named(tmp_path, capsys):
+    ck = "runs/nope.pt"
+    assert main(["train", "--resume", ck, "--init", ck, "--out", str(tmp_path)]) == 2
+    one_line_error(capsys, "--resume", "--init")
+
+
+def test_export_of_a_torn_checkpoint_is_one_line(tmp_path, capsys):
+    p = tmp_path / "torn.pt"
+    torch.save({"agent": {}, "algo": "td3"}, p)
+    assert main(["export", str(p), "--out", str(tmp_path / "m.onnx")]) == 2
+    one_line_error(capsys, "torn.pt", "not a complete ugv-stack checkpoint", "config")
+
+
+def test_run_refuses_a_start_on_a_stone(tmp_path, capsys):
+    key = tmp_path / "k.key"
+    assert main(["ground", "keygen", "--out", str(key)]) == 0
+    capsys.readouterr()
+    argv = ["run", "--sim", "--db", str(tmp_path / "q.db"), "--key", str(key)]
+    assert main([*argv, "--start", "0.6,4.0,0"]) == 2  # stone 0 of the demo field
+    one_line_error(capsys, "--start", "stone")
+
+
+def test_demo_status_says_whether_the_job_was_done_safely():
+    ok = {"plant_contacts": 0, "person_contacts_while_moving": 0, "gave_up": False}
+    assert demo_status(ok) == 0
+    assert demo_status({**ok, "gave_up": True}) == 1
+    assert demo_status({**ok, "plant_contacts": 1}) == 1
+    assert demo_status({**ok, "person_contacts_while_moving": 2}) == 1
+    assert demo_status({k: v for k, v in ok.items() if k != "gave_up"}) == 0  # in-process demo
