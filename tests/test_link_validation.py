@@ -200,3 +200,4 @@ def test_intake_cancel_and_history(intake):
     assert len(page["statuses"]) == 1 and page["more"]
     assert intake.history("-1")["reason"] == R.BAD_VALUE
     assert intake.history("abc")["reason"] == R.BAD_VALUE
+    assert intake.history(str(10**23))["reason"] == R.BAD_VALUE  # beyond SQLite's integers

@@ -179,13 +179,13 @@ class GoalIntake:
         """Reply to ``status/history?since=N[;limit=M]``: status changes with seq > N."""
         try:
             since_i, limit_i = int(since or 0), int(limit or HISTORY_PAGE_MAX)
-            if since_i < 0 or not 1 <= limit_i <= HISTORY_PAGE_MAX:
-                raise ValueError
+            if not 0 <= since_i < 2**63 or not 1 <= limit_i <= HISTORY_PAGE_MAX:
+                raise ValueError  # 2**63: SQLite's integer range (seq numbers never get there)
         except (TypeError, ValueError):
             return _reply(
                 False,
                 R.BAD_VALUE,
-                f"since must be an integer >= 0, limit in [1, {HISTORY_PAGE_MAX}]",
+                f"since must be an integer in [0, 2^63), limit in [1, {HISTORY_PAGE_MAX}]",
             )
         try:
             rows = self.queue.statuses_since(since_i, limit_i + 1)
