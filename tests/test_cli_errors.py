@@ -138,3 +138,11 @@ def test_demo_status_says_whether_the_job_was_done_safely():
     assert demo_status({**ok, "plant_contacts": 1}) == 1
     assert demo_status({**ok, "person_contacts_while_moving": 2}) == 1
     assert demo_status({k: v for k, v in ok.items() if k != "gave_up"}) == 0  # in-process demo
+
+
+def test_keygen_names_a_folder_and_a_bad_robot_name(tmp_path, capsys):
+    assert main(["ground", "keygen", "--out", str(tmp_path), "--force"]) == 2
+    one_line_error(capsys, "is a folder")
+    assert not list(tmp_path.iterdir())  # no stray temporary key left behind
+    assert main(["ground", "keygen", "--robot", "a/b*", "--out", str(tmp_path / "k")]) == 2
+    one_line_error(capsys, "--robot", "'a/b*'")

@@ -243,8 +243,10 @@ def _history(a: argparse.Namespace) -> int:
 
 
 def _keygen(a: argparse.Namespace) -> int:
+    from ugv_stack.bridge.keys import check_chunk
     from ugv_stack.goals.signing import default_key_path, keygen
 
+    check_chunk(a.robot, "--robot")  # the name link serve will accept
     path = keygen(a.out or default_key_path(a.robot), force=a.force)
     print(f"wrote {path} (mode 0600); copy it to the robot over a secure channel, keep it private")
     return 0

@@ -67,6 +67,8 @@ def keygen(
 ) -> Path:
     """Write a new random key to ``path`` with mode 0600 (parent made 0700 if missing)."""
     path = Path(path)
+    if path.is_dir():
+        raise UserError(f"{path}: is a folder; give the key file's path")
     if path.exists() and not force:
         raise UserError(f"{path}: key file already exists (pass --force to replace it)")
     path.parent.mkdir(mode=0o700, parents=True, exist_ok=True)
