@@ -97,3 +97,16 @@ def test_person_path_position_loops():
     half = (9.4 - 0.6) / 0.8
     assert np.allclose(p.position(half), [9.4, 0.6])
     assert np.allclose(p.velocity(1.0), [0.8, 0.0], atol=1e-6)
+
+
+def test_field_generate_json_summary(tmp_path, capsys):
+    import json
+
+    from ugv_stack.cli import main
+
+    out = tmp_path / "g.yaml"
+    assert main(["field", "generate", "--seed", "3", "--out", str(out), "--json"]) == 0
+    s = json.loads(capsys.readouterr().out)
+    fm = load_field(out)
+    assert s["wrote"] == str(out) and s["plants"] == len(fm.plants) > 0
+    assert s["crop_rows"] == len(fm.crop_rows) and s["people"] == len(fm.people)

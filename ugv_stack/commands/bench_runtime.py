@@ -177,10 +177,30 @@ def _run(a: argparse.Namespace) -> int:
         Path(a.out).mkdir(parents=True, exist_ok=True)
     ref_before = reference_ms()
     runs, ticks_us = [], []
+    bar = None
+    if not a.json:  # goals ended over all runs; updated between ticks, outside their timing
+        import sys
+
+        from tqdm import tqdm
+
+        bar = tqdm(total=a.runs * len(goals), unit="goal", file=sys.stderr, dynamic_ncols=True)
+
+    def on_tick(out, _info) -> None:
+        if bar is not None:
+            bar.update(
+                sum(
+                    st.state in ("sprayed", "failed", "cancelled", "expired") for st in out.statuses
+                )
+            )
+
     for _ in range(a.runs):
-        res = run_mission(fm, goals, policy, start=DEMO_START, seed=a.seed, record_stages=True)
+        res = run_mission(
+            fm, goals, policy, start=DEMO_START, seed=a.seed, record_stages=True, on_tick=on_tick
+        )
         runs.append(_one_run(res.stage_us, res.ticks))
         ticks_us.append(res.stage_us["tick_us"])
+    if bar is not None:
+        bar.close()
     out = {
         **_median_of(runs),
         "runs": [{k: r[k] for k in ("tick_p50_us", "tick_p99_us", "tick_max_us")} for r in runs],

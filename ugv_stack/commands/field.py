@@ -18,6 +18,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     g = fsub.add_parser("generate", help="write a seeded procedural field as YAML")
     g.add_argument("--seed", type=nonneg_int, required=True)
     g.add_argument("--out", required=True)
+    g.add_argument("--json", action="store_true", help="print a JSON summary")
     g.set_defaults(func=_generate)
 
 
@@ -50,5 +51,11 @@ def _generate(a: argparse.Namespace) -> int:
 
     fm = generate_field(a.seed)
     fm.save(a.out)
-    print(f"wrote {a.out}: {_summary(fm)}")
+    s = _summary(fm)
+    print(
+        json.dumps({"wrote": str(a.out), **s})
+        if a.json
+        else f"wrote {a.out}: {s['plants']} plants in {s['crop_rows']} rows, {s['stones']} "
+        f"stones, {s['people']} people"
+    )
     return 0
