@@ -146,3 +146,20 @@ def test_keygen_names_a_folder_and_a_bad_robot_name(tmp_path, capsys):
     assert not list(tmp_path.iterdir())  # no stray temporary key left behind
     assert main(["ground", "keygen", "--robot", "a/b*", "--out", str(tmp_path / "k")]) == 2
     one_line_error(capsys, "--robot", "'a/b*'")
+
+
+def test_demo_takes_the_goal_files_that_ground_send_takes(tmp_path):
+    """A plain list of goals without schema, ids or times (what a ground-station script
+    writes) is a valid demo goal file, with the same deterministic ids as ``ground send``."""
+    from ugv_stack.commands.demo import load_goals_file
+    from ugv_stack.commands.ground import load_goal_file
+    from ugv_stack.field import DEMO_FIELD, load_field
+
+    f = tmp_path / "list.json"
+    f.write_text(
+        '[{"x": 2.7, "y": 2.8, "crop_id": "R3-P5"}, {"x": 3.0, "y": 2.8, "crop_id": "R3-P6"}]'
+    )
+    goals = load_goals_file(f, load_field(DEMO_FIELD))
+    sent = load_goal_file(f)
+    assert sorted(g.goal_id for g in goals) == sorted(g["goal_id"] for g in sent)
+    assert {g.crop_id for g in goals} == {"R3-P5", "R3-P6"}

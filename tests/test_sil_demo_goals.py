@@ -56,10 +56,10 @@ def _edit(fn):
 
 
 BAD = [
-    ("missing", None, "goals file not found"),
+    ("missing", None, "goal file not found"),
     ("notjson", "{features: [", "not valid JSON"),
-    ("list", [1, 2], "body: expected an object"),
-    ("empty", {"type": "FeatureCollection", "features": []}, "no goals"),
+    ("list", [1, 2], "expected a goal object, a list of them"),
+    ("empty", {"type": "FeatureCollection", "features": []}, "FeatureCollection without features"),
     (
         "far",
         _edit(lambda d: d["features"][2]["geometry"].update(coordinates=[72.9, 19.2])),

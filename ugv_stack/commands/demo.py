@@ -58,19 +58,15 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def load_goals_file(path: str | Path, fm, now: float | None = None) -> list[Goal]:
-    """Validate a goals file (one goal, {"goals": [...]}, or GeoJSON) against the field."""
+    """Validate a goals file against the field: whatever ``ugv-stack ground send --file``
+    sends (one goal, a list, {"goals": [...]}, or GeoJSON), with the same defaults."""
+    from ugv_stack.commands.ground import load_goal_file
     from ugv_stack.goals.reasons import Reject
-    from ugv_stack.goals.schema import goal_items, validate_goal
+    from ugv_stack.goals.schema import GOAL_SCHEMA, goal_items, validate_goal
 
     p = Path(path)
-    if not p.is_file():
-        raise UserError(f"{p}: goals file not found")
-    from ugv_stack.goals.schema import strict_loads
-
-    try:
-        body = strict_loads(p.read_text())
-    except (ValueError, UnicodeDecodeError) as e:
-        raise UserError(f"{p}: not valid JSON ({e})") from None
+    doc = load_goal_file(p)  # a one-line UserError for a missing, non-JSON or odd file
+    body = doc if isinstance(doc, dict) else {"schema": GOAL_SCHEMA, "goals": doc}
     now = time.time() if now is None else now
     goals = []
     try:
