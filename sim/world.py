@@ -24,6 +24,7 @@ import pybullet as pb
 from sim.lidar import LDS01, Lidar, LidarConfig
 from sim.people import Walkers
 from sim.randomization import DomainRandomization, Randomized
+from ugv_stack.errors import UserError
 from ugv_stack.field import PERSON_HEIGHT_M, FieldMap
 from ugv_stack.messages import Header, Imu, Odometry, Pose2D, Scan
 
@@ -116,7 +117,7 @@ class FarmWorld:
         self._seed = int(seed)
         self.rng = np.random.default_rng(seed)
         if gui and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
-            raise RuntimeError("FarmWorld(gui=True) needs a display (DISPLAY is not set)")
+            raise UserError("--gui: the pybullet window needs a display (DISPLAY is not set)")
         self._cid = pb.connect(pb.GUI if gui else pb.DIRECT)
         if self._cid < 0:
             raise RuntimeError("pybullet: could not connect a physics client")

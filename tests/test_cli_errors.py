@@ -163,3 +163,12 @@ def test_demo_takes_the_goal_files_that_ground_send_takes(tmp_path):
     sent = load_goal_file(f)
     assert sorted(g.goal_id for g in goals) == sorted(g["goal_id"] for g in sent)
     assert {g.crop_id for g in goals} == {"R3-P5", "R3-P6"}
+
+
+def test_demo_gui_without_a_display_is_one_line(tmp_path, capsys, monkeypatch):
+    monkeypatch.delenv("DISPLAY", raising=False)
+    monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
+    assert main(["demo", "--gui", "--out", str(tmp_path)]) == 2
+    err = capsys.readouterr().err
+    assert "--gui: running in one process" in err  # --gui implies --in-process
+    assert "needs a display" in err.strip().splitlines()[-1] and "Traceback" not in err

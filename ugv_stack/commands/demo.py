@@ -46,13 +46,20 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--seed", type=nonneg_int, default=0, help="simulation seed")
     p.add_argument("--mode", choices=["static", "dynamic"], default="dynamic")
     p.add_argument("--no-supervisor", action="store_true", help="run the raw policy (unsafe)")
-    p.add_argument("--gui", action="store_true", help="show the pybullet window (needs a display)")
+    p.add_argument(
+        "--gui",
+        action="store_true",
+        help="show the pybullet window (needs a display; implies --in-process)",
+    )
     p.add_argument("--json", action="store_true", help="print the report as JSON")
     p.add_argument(
         "--in-process", action="store_true", help="run the runtime in this process, no zenoh link"
     )
     p.add_argument(
-        "--timeout", type=positive, default=600.0, help="give up after this many seconds"
+        "--timeout",
+        type=positive,
+        default=600.0,
+        help="give up after this many seconds (linked mode; in-process runs to the end)",
     )
     p.set_defaults(func=_run)
 
@@ -108,6 +115,9 @@ def _run(a: argparse.Namespace) -> int:
     fm = load_field(a.field or DEMO_FIELD)
     goals = load_goals_file(a.goals or DEMO_GOALS, fm)
     OnnxPolicy(a.model or DEFAULT_MODEL)  # a bad model fails here, in one line
+    if a.gui and not a.in_process:  # the window belongs to the simulator's process
+        print("--gui: running in one process (no zenoh link) to show the window", file=sys.stderr)
+        a.in_process = True
     if a.in_process:
         return _run_in_process(a, fm, goals)
     from ugv_stack.commands.demo_link import run_linked
