@@ -172,3 +172,10 @@ def test_demo_gui_without_a_display_is_one_line(tmp_path, capsys, monkeypatch):
     err = capsys.readouterr().err
     assert "--gui: running in one process" in err  # --gui implies --in-process
     assert "needs a display" in err.strip().splitlines()[-1] and "Traceback" not in err
+
+
+def test_link_serve_refuses_a_telemetry_rate_that_would_flood_the_link(tmp_path, capsys):
+    argv = ["link", "serve", "--robot", "ugv1", "--db", str(tmp_path / "q.db")]
+    assert main([*argv, "--telemetry-hz", "1e9"]) == 2
+    one_line_error(capsys, "--telemetry-hz", "at most 50 Hz")
+    assert not (tmp_path / "q.db").exists()  # refused before anything was opened

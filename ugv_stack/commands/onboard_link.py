@@ -19,6 +19,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from ugv_stack.commands.argtypes import nonneg, positive
+from ugv_stack.errors import UserError
 
 
 @dataclass
@@ -39,6 +40,9 @@ class LinkHandle:
 
     def __exit__(self, *exc) -> None:
         self.close()
+
+
+MAX_TELEMETRY_HZ = 50.0  # faster telemetry only loads the radio link [Hz]
 
 
 def open_onboard_link(
@@ -130,6 +134,8 @@ def _serve(a: argparse.Namespace) -> int:
     from ugv_stack.field import DEMO_FIELD
     from ugv_stack.goals.signing import default_key_path
 
+    if a.telemetry_hz > MAX_TELEMETRY_HZ:
+        raise UserError(f"--telemetry-hz: at most {MAX_TELEMETRY_HZ:g} Hz, got {a.telemetry_hz:g}")
     logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
