@@ -29,36 +29,34 @@ def finite(text: str) -> float:
     return v
 
 
+def _require(v, ok: bool, rule: str, text: str):
+    if not ok:
+        raise argparse.ArgumentTypeError(f"must be {rule}, got {text!r}")
+    return v
+
+
 def positive(text: str) -> float:
     """A finite number > 0 (durations, rates, speeds, lengths)."""
     v = finite(text)
-    if v <= 0:
-        raise argparse.ArgumentTypeError(f"must be > 0, got {text!r}")
-    return v
+    return _require(v, v > 0, "> 0", text)
 
 
 def nonneg(text: str) -> float:
     """A finite number >= 0."""
     v = finite(text)
-    if v < 0:
-        raise argparse.ArgumentTypeError(f"must be >= 0, got {text!r}")
-    return v
+    return _require(v, v >= 0, ">= 0", text)
 
 
 def nonneg_int(text: str) -> int:
     """An integer >= 0 (seeds, worker counts where 0 means inline)."""
     v = _int(text)
-    if v < 0:
-        raise argparse.ArgumentTypeError(f"must be an integer >= 0, got {text!r}")
-    return v
+    return _require(v, v >= 0, "an integer >= 0", text)
 
 
 def positive_int(text: str) -> int:
     """An integer >= 1 (counts)."""
     v = _int(text)
-    if v < 1:
-        raise argparse.ArgumentTypeError(f"must be an integer >= 1, got {text!r}")
-    return v
+    return _require(v, v >= 1, "an integer >= 1", text)
 
 
 class OneLineParser(argparse.ArgumentParser):
