@@ -19,7 +19,6 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-import pybullet as pb
 
 from sim.lidar import LDS01, Lidar, LidarConfig
 from sim.people import Walkers
@@ -27,6 +26,26 @@ from sim.randomization import DomainRandomization, Randomized
 from ugv_stack.errors import UserError
 from ugv_stack.field import PERSON_HEIGHT_M, FieldMap
 from ugv_stack.messages import Header, Imu, Odometry, Pose2D, Scan
+
+
+def _import_pybullet():
+    """pybullet, imported with file descriptor 2 muted: its C code prints its build time on
+    stderr at import, which would stand before every command's one-line error."""
+    import sys
+
+    sys.stderr.flush()
+    saved = os.dup(2)
+    try:
+        with open(os.devnull, "w") as null:
+            os.dup2(null.fileno(), 2)
+            import pybullet
+    finally:
+        os.dup2(saved, 2)
+        os.close(saved)
+    return pybullet
+
+
+pb = _import_pybullet()
 
 URDF_PATH = Path(__file__).resolve().parent / "assets" / "turtlebot3_burger.urdf"
 
