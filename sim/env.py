@@ -515,11 +515,8 @@ class FarmNavEnv(gym.Env):
 def check_env(kwargs: dict, seed: int) -> None:
     """Build and reset one :class:`FarmNavEnv` with ``kwargs``: a bad field map, a field with
     nothing to spray or an impossible task limit raises its one-line
-    :class:`~ugv_stack.errors.UserError` here, before any worker process starts."""
-    if kwargs.get("field"):
-        from ugv_stack.field import load_field
-
-        load_field(kwargs["field"])  # FieldMapError names the key and the problem
+    :class:`~ugv_stack.errors.UserError` here, before any worker process starts (the
+    constructor loads a field map path with ``load_field``: FieldMapError names the problem)."""
     env = FarmNavEnv(**kwargs)
     try:
         env.reset(seed=int(seed))

@@ -548,8 +548,7 @@ def run_bench(
             raise UserError(
                 f"--oracle-clearance: must be between 0 and 5 m, got {oracle_clearance}"
             )
-    if lidar not in LIDARS:
-        raise UserError(f"--lidar: unknown LiDAR {lidar!r}; expected one of {', '.join(LIDARS)}")
+    lidar_config(lidar, 0)  # an unknown name fails here, before any worker starts
     if policy == "heuristic" and model:
         raise UserError("--model: not used with --policy heuristic; give one or the other")
     pol = make_policy(policy, model)  # fail fast on a bad model, before starting workers

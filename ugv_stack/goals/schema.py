@@ -82,8 +82,8 @@ def parse_json(raw: bytes) -> Any:
         raise Reject(R.NOT_JSON, f"not UTF-8 at byte {e.start}") from None
     except json.JSONDecodeError as e:
         raise Reject(R.NOT_JSON, f"{e.msg} at line {e.lineno} column {e.colno}") from None
-    except (ValueError, RecursionError) as e:
-        raise Reject(R.NOT_JSON, str(e)[:80] or "nested too deep") from None
+    except ValueError as e:  # NaN / Infinity / overflow / nesting, from strict_loads
+        raise Reject(R.NOT_JSON, str(e)[:80]) from None
 
 
 def goal_items(body: Any) -> list[dict | Reject]:

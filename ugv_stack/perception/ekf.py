@@ -357,9 +357,9 @@ class OdomEKF:
             ]
         )
         # Exact unicycle mean f(x) through the control term: x' = F x + I (f(x) - F x).
-        x0, y0, yaw0 = float(x[X]), float(x[Y]), yaw
+        x0, y0 = float(x[X]), float(x[Y])
         xc = x.reshape(DIM_X, 1)
-        u = np.array([[x0 + v * c * dt], [y0 + v * s * dt], [yaw0 + w * dt], [v], [w]]) - F @ xc
+        u = np.array([[x0 + v * c * dt], [y0 + v * s * dt], [yaw + w * dt], [v], [w]]) - F @ xc
         kf = self._kf
         kf.x, kf.P = xc, P
         kf.predict(u=u, B=self._I, F=F, Q=Q)
