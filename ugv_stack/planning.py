@@ -40,8 +40,9 @@ class Grid:
 
     def cells(self, x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """:meth:`cell` for arrays of x, y [m]: (i, j) index arrays."""
-        i = np.clip((np.asarray(x) / self.resolution).astype(np.intp), 0, self.free.shape[0] - 1)
-        j = np.clip((np.asarray(y) / self.resolution).astype(np.intp), 0, self.free.shape[1] - 1)
+        nx, ny = self.free.shape
+        i = np.minimum(np.maximum((np.asarray(x) / self.resolution).astype(np.intp), 0), nx - 1)
+        j = np.minimum(np.maximum((np.asarray(y) / self.resolution).astype(np.intp), 0), ny - 1)
         return i, j
 
     def center(self, i: int, j: int) -> tuple[float, float]:

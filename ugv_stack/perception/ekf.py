@@ -44,7 +44,7 @@ from __future__ import annotations
 
 import bisect
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 from filterpy.kalman import KalmanFilter
@@ -120,27 +120,43 @@ class EkfCounters:
     re_rejected: int = 0  # accepted once, dropped on re-application after an insertion
 
 
-@dataclass
 class _Entry:
-    stamp: float
-    kind: str
-    z: np.ndarray
-    R: np.ndarray
-    idx: tuple[int, ...]
-    x: np.ndarray = field(repr=False, default=None)  # posterior after this entry
-    P: np.ndarray = field(repr=False, default=None)
-    yaw_row: int = field(init=False, repr=False, default=-1)  # row of YAW in idx, -1 if none
-    sel: np.ndarray = field(init=False, repr=False, default=None)  # idx as an index array
+    """One accepted (or candidate) measurement and the posterior after it."""
 
-    def __post_init__(self) -> None:
-        self.yaw_row = self.idx.index(YAW) if YAW in self.idx else -1
-        self.sel = _SEL.get(self.idx)
-        if self.sel is None:
-            self.sel = np.array(self.idx, dtype=np.intp)
+    __slots__ = ("stamp", "kind", "z", "R", "idx", "x", "P", "yaw_row", "sel", "H", "gate")
+
+    def __init__(
+        self, stamp: float, kind: str, z: np.ndarray, R: np.ndarray, idx: tuple[int, ...]
+    ) -> None:
+        self.stamp, self.kind, self.z, self.R, self.idx = stamp, kind, z, R, idx
+        self.x: np.ndarray | None = None  # posterior after this entry
+        self.P: np.ndarray | None = None
+        lay = _LAYOUTS.get(idx)
+        if lay is None:
+            lay = _LAYOUTS[idx] = _layout(idx)
+        self.sel, self.H, self.yaw_row, self.gate = lay  # index array, H, row of YAW (-1), gate
+
+    def __repr__(self) -> str:
+        return f"_Entry(stamp={self.stamp!r}, kind={self.kind!r}, z={self.z!r}, idx={self.idx!r})"
 
 
-# Index arrays for the measurement layouts in use (odometry pose and/or twist, IMU yaw rate).
-_SEL = {k: np.array(k, dtype=np.intp) for k in ((X, Y, YAW, V, W), (X, Y, YAW), (V, W), (W,))}
+def _layout(idx: tuple[int, ...]) -> tuple[np.ndarray, np.ndarray, int, float]:
+    """For a measurement of the state entries ``idx``: their index array, the H that selects
+    them (read-only), the row of YAW in them (-1 if none) and the chi-square gate."""
+    H = np.zeros((len(idx), DIM_X))
+    H[np.arange(len(idx)), list(idx)] = 1.0
+    H.flags.writeable = False
+    return (
+        np.array(idx, dtype=np.intp),
+        H,
+        idx.index(YAW) if YAW in idx else -1,
+        CHI2_999[len(idx)],
+    )
+
+
+# The measurement layouts, filled on first use (odometry pose and/or twist, IMU yaw rate).
+_LAYOUTS: dict[tuple[int, ...], tuple[np.ndarray, np.ndarray, int, float]] = {}
+_SEL = {k: _layout(k)[0] for k in ((X, Y, YAW, V, W), (X, Y, YAW), (V, W), (W,))}
 
 
 def _wrap(a: float) -> float:
@@ -172,13 +188,6 @@ def _vars(cov, entries: tuple[tuple[int, float], ...]) -> list[float]:
     return out
 
 
-def _selector(idx: tuple[int, ...]) -> np.ndarray:
-    """H that selects the state entries ``idx`` (rows in that order)."""
-    H = np.zeros((len(idx), DIM_X))
-    H[np.arange(len(idx)), list(idx)] = 1.0
-    return H
-
-
 class OdomEKF:
     """EKF over (x, y, yaw, v, w) in the odom frame; see the module docstring.
 
@@ -196,7 +205,6 @@ class OdomEKF:
         self._kf.inv = small_inv  # filterpy's hook for S^-1; see the module docstring
         # Preallocated, filled in place per step (filterpy never keeps references to them).
         self._F = np.eye(DIM_X)
-        self._H: dict[tuple[int, ...], np.ndarray] = {}
         self._R: dict[tuple[float, ...], np.ndarray] = {}
         self._base_x: np.ndarray | None = None  # state before the first history entry
         self._base_P: np.ndarray | None = None
@@ -375,9 +383,6 @@ class OdomEKF:
         """
         self._last_was_gated = False
         xp, Pp = self._predicted(x, P, min(max(e.stamp - t0, 0.0), MAX_GAP_S))
-        H = self._H.get(e.idx)
-        if H is None:
-            H = self._H[e.idx] = _selector(e.idx)
         # The residual is linear except for yaw: present z with its yaw unwrapped around the
         # prior so that filterpy's z - H x is the wrapped residual.
         z = xp[e.sel]
@@ -389,12 +394,16 @@ class OdomEKF:
         kf = self._kf
         kf.x, kf.P = xp.reshape(DIM_X, 1), Pp
         try:
-            kf.update(z.reshape(-1, 1), R=e.R, H=H)
+            kf.update(z.reshape(-1, 1), R=e.R, H=e.H)
             y = kf.y
-            d2 = float((y.T @ kf.SI @ y)[0, 0])
+            if len(y) == 1:  # the IMU's yaw rate: scalars (the same products, in order)
+                y0 = float(y[0, 0])
+                d2 = y0 * float(kf.SI[0, 0]) * y0
+            else:
+                d2 = float((y.T @ kf.SI @ y)[0, 0])
         except np.linalg.LinAlgError:
             d2 = math.inf
-        if not (d2 <= CHI2_999[len(e.idx)]):
+        if not (d2 <= e.gate):
             self._last_was_gated = True
             return False
         xn = kf.x.reshape(DIM_X)  # new arrays, owned by this entry

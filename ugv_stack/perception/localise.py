@@ -119,8 +119,8 @@ class MapMatcher:
         ny = np.where(side == 2, -1.0, np.where(side == 3, 1.0, 0.0))
         lm = self._n + side
         if self._near is not None:
-            i = np.clip((wx * (1.0 / self.CELL_M)).astype(np.intp), 0, self._nx - 1)
-            j = np.clip((wy * (1.0 / self.CELL_M)).astype(np.intp), 0, self._ny - 1)
+            i = np.minimum(np.maximum((wx * (1.0 / self.CELL_M)).astype(np.intp), 0), self._nx - 1)
+            j = np.minimum(np.maximum((wy * (1.0 / self.CELL_M)).astype(np.intp), 0), self._ny - 1)
             cand = self._near[i, j]  # (n, 2)
             dx = wx[:, None] - self._cx[cand]
             dy = wy[:, None] - self._cy[cand]

@@ -138,11 +138,11 @@ def build_observation(
     if s.shape != (layout.n_sectors,):
         raise ValueError(f"expected {layout.n_sectors} sector minima, got shape {s.shape}")
     parts = [
-        np.clip(s / layout.range_norm_m, 0.0, 1.0),
+        np.minimum(np.maximum(s / layout.range_norm_m, 0.0), 1.0),
         [min(max(goal_dist, 0.0) / layout.goal_dist_norm_m, 1.0), goal_angle / math.pi],
     ]
     if layout.prev_action:
-        parts.append(np.clip(np.asarray(prev_action, dtype=np.float64), -1.0, 1.0))
+        parts.append(np.minimum(np.maximum(np.asarray(prev_action, dtype=np.float64), -1.0), 1.0))
     if layout.people_k:
         n = PERSON_SLOT * layout.people_k
         p = np.zeros(n) if people is None else np.asarray(people, dtype=np.float64)
@@ -153,7 +153,7 @@ def build_observation(
         ww = np.array([0.0, 1.0]) if walkway is None else np.asarray(walkway, dtype=np.float64)
         if ww.shape != (WALKWAY_ENTRIES,):
             raise ValueError(f"expected {WALKWAY_ENTRIES} walkway entries, got shape {ww.shape}")
-        parts.append(np.clip(np.nan_to_num(ww, nan=1.0), 0.0, 1.0))
+        parts.append(np.minimum(np.maximum(np.nan_to_num(ww, nan=1.0), 0.0), 1.0))
     return np.concatenate(parts).astype(np.float32)
 
 
@@ -207,7 +207,7 @@ def people_slots(
     r, vn = layout.people_range_m, layout.people_v_norm
     for j, i in enumerate(idx):
         out[j] = (1.0, xr[i] / r, yr[i] / r, vxr[i] / vn, vyr[i] / vn)
-    return np.clip(out, -1.0, 1.0).ravel()
+    return np.minimum(np.maximum(out, -1.0), 1.0).ravel()
 
 
 def action_to_twist(
@@ -222,4 +222,4 @@ def twist_to_action(v: float, w: float, layout: ObservationLayout = DEFAULT_LAYO
     """(v [m/s], w [rad/s]) -> normalised action, clipped to [-1, 1]^2."""
     a0 = 2.0 * v / layout.v_max - 1.0
     a1 = w / layout.w_max
-    return np.clip(np.array([a0, a1], dtype=np.float32), -1.0, 1.0)
+    return np.minimum(np.maximum(np.array([a0, a1], dtype=np.float32), -1.0), 1.0)

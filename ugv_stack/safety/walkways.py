@@ -67,7 +67,10 @@ class Walkways:
         best = np.full(len(pts), np.inf)
         if len(self._len):
             rel = pts[:, None, :] - self._a[None, :, :]  # (n, legs, 2)
-            s = np.clip(rel[..., 0] * self._d[:, 0] + rel[..., 1] * self._d[:, 1], 0.0, self._len)
+            s = np.minimum(
+                np.maximum(rel[..., 0] * self._d[:, 0] + rel[..., 1] * self._d[:, 1], 0.0),
+                self._len,
+            )
             ox = rel[..., 0] - s * self._d[:, 0]
             oy = rel[..., 1] - s * self._d[:, 1]
             best = np.sqrt(ox * ox + oy * oy).min(axis=1)
@@ -84,7 +87,7 @@ class Walkways:
         if speed < self.min_speed or not len(self._len):
             return None
         rx, ry = float(p[0]) - self._a[:, 0], float(p[1]) - self._a[:, 1]
-        s = np.clip(rx * self._d[:, 0] + ry * self._d[:, 1], 0.0, self._len)
+        s = np.minimum(np.maximum(rx * self._d[:, 0] + ry * self._d[:, 1], 0.0), self._len)
         ox, oy = rx - s * self._d[:, 0], ry - s * self._d[:, 1]
         dist = np.where(
             (ox * ox + oy * oy <= self.snap_m**2)
@@ -101,5 +104,8 @@ class Walkways:
         pos = (float(self._s0[j]) + float(s[j]) + speed * np.asarray(dt, dtype=np.float64)) % cum[
             -1
         ]
-        i = np.clip(np.searchsorted(cum, pos, side="right") - 1, 0, len(cum) - 2) + first
+        i = (
+            np.minimum(np.maximum(np.searchsorted(cum, pos, side="right") - 1, 0), len(cum) - 2)
+            + first
+        )
         return self._a[i] + (pos - self._s0[i])[:, None] * self._d[i]
