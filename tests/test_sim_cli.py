@@ -2,6 +2,8 @@
 
 import json
 
+import pytest
+
 from ugv_stack.cli import main
 
 
@@ -64,7 +66,11 @@ def test_bad_arguments_are_one_line_errors(tmp_path, capsys):
     assert main(["sim", "episode", "--field", str(tmp_path / "nope.yaml")]) == 2
     err = capsys.readouterr().err.strip()
     assert err.startswith("ugv-stack: error:") and "not found" in err and "\n" not in err
-    assert main(["bench", "sim", "--steps", "0"]) == 2
+    with pytest.raises(SystemExit) as e:  # argparse: one line naming the argument, then exit 2
+        main(["bench", "sim", "--steps", "0"])
+    assert e.value.code == 2
+    err = capsys.readouterr().err.strip()
+    assert "--steps" in err and "must be an integer >= 1" in err and "\n" not in err
     assert main(["demo", "--goals", str(tmp_path / "none.json"), "--out", str(tmp_path)]) == 2
 
 

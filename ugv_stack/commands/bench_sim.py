@@ -3,6 +3,8 @@
 One process, one core: random actions in ``ugv/FarmNav-v2`` (a new generated field per episode,
 the full 360-beam LDS-01 scan at 5 Hz, 0.1 s control steps), static and dynamic mode; the time
 includes episode resets (field generation, planning, world rebuild), as training sees it.
+Without ``--json`` a progress bar on stderr counts the steps and scans (updated every
+BAR_EVERY of them: its cost is far below the timings' run-to-run spread).
 """
 
 from __future__ import annotations
@@ -12,19 +14,31 @@ import json
 import platform
 import time
 
-from ugv_stack.commands.argtypes import nonneg_int
+from ugv_stack.commands.argtypes import nonneg_int, positive_int
+
+BAR_EVERY = 500  # steps or scans between progress-bar updates
 
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("sim", help="simulator control steps per second (static and dynamic)")
-    p.add_argument("--steps", type=int, default=5000, help="control steps per mode (default 5000)")
-    p.add_argument("--scans", type=int, default=3000, help="LiDAR scans to time (default 3000)")
+    p.add_argument(
+        "--steps", type=positive_int, default=5000, help="control steps per mode (default 5000)"
+    )
+    p.add_argument(
+        "--scans", type=positive_int, default=3000, help="LiDAR scans to time (default 3000)"
+    )
     p.add_argument("--seed", type=nonneg_int, default=0)
     p.add_argument("--json", action="store_true", help="print JSON")
     p.set_defaults(func=_bench)
 
 
-def _env_rate(mode: str, steps: int, seed: int) -> dict:
+def _tick(bar, i: int) -> None:
+    """Advance ``bar`` (or nothing) by BAR_EVERY after every BAR_EVERY-th unit of work."""
+    if bar is not None and (i + 1) % BAR_EVERY == 0:
+        bar.update(BAR_EVERY)
+
+
+def _env_rate(mode: str, steps: int, seed: int, bar=None) -> dict:
     import numpy as np
 
     from sim.env import FarmNavEnv
@@ -34,8 +48,9 @@ def _env_rate(mode: str, steps: int, seed: int) -> dict:
     env.reset(seed=seed)
     episodes, reset_s = 0, 0.0
     t0 = time.perf_counter()
-    for _ in range(steps):
+    for i in range(steps):
         _, _, terminated, truncated, _ = env.step(rng.uniform(-1, 1, 2).astype(np.float32))
+        _tick(bar, i)
         if terminated or truncated:
             t1 = time.perf_counter()
             env.reset()
@@ -52,7 +67,7 @@ def _env_rate(mode: str, steps: int, seed: int) -> dict:
     }
 
 
-def _lidar_rate(scans: int, seed: int) -> float:
+def _lidar_rate(scans: int, seed: int, bar=None) -> float:
     import numpy as np
 
     from sim.lidar import LDS01, Lidar
@@ -71,23 +86,28 @@ def _lidar_rate(scans: int, seed: int) -> float:
     t0 = time.perf_counter()
     for i in range(scans):
         lidar.scan(tuple(poses[i % 64]), c, r, fm.size, 0.0, rng=rng)
+        _tick(bar, i)
     return round(scans / (time.perf_counter() - t0), 1)
 
 
 def _bench(a: argparse.Namespace) -> int:
-    from ugv_stack.errors import UserError
-
-    if a.steps < 1 or a.scans < 1:
-        raise UserError("--steps and --scans must be >= 1")
     from sim.lidar import LDS01
     from sim.world import PHYSICS_DT
     from ugv_stack.commands.machine import reference_line, reference_ms
 
+    bar = None
+    if not a.json:
+        import sys
+
+        from tqdm import tqdm
+
+        total = 2 * (a.steps // BAR_EVERY) * BAR_EVERY + (a.scans // BAR_EVERY) * BAR_EVERY
+        bar = tqdm(total=total, unit="step", file=sys.stderr, dynamic_ncols=True)
     ref_before = reference_ms()
     res = {
-        "static": _env_rate("static", a.steps, a.seed),
-        "dynamic": _env_rate("dynamic", a.steps, a.seed),
-        "lidar_scans_per_s": _lidar_rate(a.scans, a.seed),
+        "static": _env_rate("static", a.steps, a.seed, bar),
+        "dynamic": _env_rate("dynamic", a.steps, a.seed, bar),
+        "lidar_scans_per_s": _lidar_rate(a.scans, a.seed, bar),
         "beams": LDS01.beams,
         "control_dt_s": 0.1,
         "physics_dt_s": PHYSICS_DT,
@@ -95,6 +115,8 @@ def _bench(a: argparse.Namespace) -> int:
         "machine": platform.machine(),
         "reference_ms": {"before": ref_before, "after": reference_ms()},
     }
+    if bar is not None:
+        bar.close()
     if a.json:
         print(json.dumps(res))
     else:
