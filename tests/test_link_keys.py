@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import json
 import os
+import signal
 import stat
 import subprocess
 import sys
@@ -15,6 +17,7 @@ from ugv_stack import cli
 from ugv_stack.bridge.keys import LinkKeys, all_robots
 from ugv_stack.bridge.zenoh_session import make_config
 from ugv_stack.errors import UserError
+from ugv_stack.field import DEMO_FIELD
 from ugv_stack.goals import reasons as R
 from ugv_stack.goals.reasons import Reject
 from ugv_stack.goals.signing import KIND_SUBMIT, Signer, Verifier, canonical, keygen, load_key
@@ -155,3 +158,29 @@ def test_protocol_doc_example_envelope_verifies():
         Verifier(bytes(range(32)), "ugv1").verify(
             {**env, "ts": env["ts"] + 1}, KIND_SUBMIT, env["ts"]
         )
+
+
+def test_link_serve_names_the_prefix_of_a_field_whose_name_is_not_a_key_chunk(tmp_path):
+    """A field named "North Field #2" is served under farm/North-Field--2: the ready line
+    carries the prefix and a one-line note tells the user what to give ground commands."""
+    text = Path(DEMO_FIELD).read_text()
+    assert "name: demo-field" in text
+    field = tmp_path / "north.yaml"
+    field.write_text(text.replace("name: demo-field", 'name: "North Field #2"'))
+    key = keygen(tmp_path / "k.key")
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "ugv_stack.cli", "link", "serve", "--robot", ROBOT,
+         "--field", str(field), "--db", str(tmp_path / "q.db"), "--key", str(key),
+         "--listen", "tcp/127.0.0.1:0"],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    try:
+        ready = json.loads(proc.stdout.readline())
+    finally:
+        proc.send_signal(signal.SIGINT)
+        _, err = proc.communicate(timeout=30)
+    assert ready["event"] == "ready" and ready["prefix"] == "farm/North-Field--2"
+    assert ready["base"] == f"farm/North-Field--2/ugv/{ROBOT}"
+    note = [line for line in err.splitlines() if "not a key chunk" in line]
+    assert len(note) == 1 and "--prefix farm/North-Field--2" in note[0]
+    assert proc.returncode == 0

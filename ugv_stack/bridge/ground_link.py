@@ -71,6 +71,7 @@ class OnboardLink:
         self.session = session
         self.keys = keys
         self.queue = queue
+        self.field = field
         self.intake = GoalIntake(queue, verifier, field, clock=clock, clearance_m=clearance_m)
         self._clock = clock
         self._period = 1.0 / telemetry_hz if telemetry_hz > 0 else None

@@ -158,7 +158,19 @@ def _serve(a: argparse.Namespace) -> int:
         worker = DryRunWorker(handle.queue, speed=a.dry_run_speed, spray_s=a.dry_run_spray)
         handle.link.set_telemetry_source(worker.telemetry)
     keys = handle.link.keys
+    if a.prefix is None:
+        from ugv_stack.bridge.keys import DEFAULT_PREFIX_ROOT
+
+        name = handle.link.field.name
+        if keys.prefix != f"{DEFAULT_PREFIX_ROOT}/{name}":  # not a key chunk: renamed
+            print(
+                f"ugv-stack: note: field name {name!r} is not a key chunk; serving under "
+                f"prefix {keys.prefix} (give ground commands --prefix {keys.prefix})",
+                file=sys.stderr,
+                flush=True,
+            )
     ready = {"event": "ready", "robot": a.robot, "base": keys.base, "db": str(a.db)}
+    ready["prefix"] = keys.prefix
     ready["pending"] = handle.queue.pending_count()
     print(json.dumps(ready), flush=True)
     try:
