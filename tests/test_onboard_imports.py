@@ -22,6 +22,7 @@ ONBOARD = [
     "ugv_stack.goals.signing",
     "ugv_stack.bridge.ground_link",
     "ugv_stack.bridge.rosbag",
+    "ugv_stack.bridge.rmw_zenoh",
     "ugv_stack.commands.onboard",
     "ugv_stack.commands.onboard_link",
     "ugv_stack.commands.ground",

@@ -1,0 +1,257 @@
+"""The ROS 2 (rmw_zenoh) wire format, against a ROS side emulated from the reference facts.
+
+Two real zenoh sessions on 127.0.0.1 (multicast scouting off): ``robot`` plays turtlebot3_node
+and the LDS driver (CDR payloads built with rosbags' Jazzy typestore, 33-byte attachments, the
+exact keys a ROS subscriber uses), ``bridge`` is the onboard side under test.
+"""
+
+from __future__ import annotations
+
+import math
+import struct
+
+import numpy as np
+import pytest
+from link_support import wait_for
+from rosbags.typesys import Stores, get_typestore
+
+from ugv_stack.bridge.link_process import free_port
+from ugv_stack.bridge.rmw_zenoh import (
+    ATTACHMENT_LEN,
+    CMD_TOPIC,
+    QOS_SENSOR_DATA,
+    TYPE_HASHES,
+    RmwZenohBridge,
+    TopicSpec,
+    attachment,
+    dds_type_name,
+    entity_token,
+    parse_attachment,
+    topic_key,
+)
+from ugv_stack.bridge.zenoh_session import make_config, open_session
+from ugv_stack.messages import Imu, Odometry, Scan, Twist
+
+TS = get_typestore(Stores.ROS2_JAZZY)
+T = TS.types
+GID = bytes(range(16))
+
+
+def test_type_hashes_are_those_rosbags_computes_for_jazzy():
+    for msgtype, h in TYPE_HASHES.items():
+        assert TS.hash_rihs01(msgtype) == h, msgtype
+
+
+def test_keys_attachment_and_graph_tokens_follow_the_reference():
+    assert topic_key(0, "/cmd_vel", "geometry_msgs/msg/TwistStamped") == (
+        "0/cmd_vel/geometry_msgs::msg::dds_::TwistStamped_/" + TYPE_HASHES[CMD_TOPIC.msgtype]
+    )
+    assert topic_key(7, "/robot1/scan", "sensor_msgs/msg/LaserScan").startswith(
+        "7/robot1/scan/sensor_msgs::msg::dds_::LaserScan_/RIHS01_64c1"
+    )
+    raw = attachment(5, 1_700_000_000_123_456_789, GID)
+    assert len(raw) == ATTACHMENT_LEN == 33
+    assert raw == struct.pack("<qqB", 5, 1_700_000_000_123_456_789, 16) + GID
+    assert parse_attachment(raw) == (5, 1_700_000_000_123_456_789, GID)
+    for bad in (raw[:-1], raw + b"\0", raw[:16] + b"\x08" + GID):
+        with pytest.raises(ValueError):
+            parse_attachment(bad)
+    spec = TopicSpec("/scan", "sensor_msgs/msg/LaserScan", QOS_SENSOR_DATA)
+    tok = entity_token(0, "abcd", 0, 3, "MS", "", "ugv_stack", spec)
+    assert tok == (
+        "@ros2_lv/0/abcd/0/3/MS/%/%/ugv_stack/%scan/sensor_msgs::msg::dds_::LaserScan_/"
+        f"{TYPE_HASHES['sensor_msgs/msg/LaserScan']}/2::,5:,:,:,,"
+    )
+    assert dds_type_name("nav_msgs/msg/Odometry") == "nav_msgs::msg::dds_::Odometry_"
+
+
+@pytest.fixture()
+def pair():
+    """(robot session, bridge session) connected over loopback."""
+    port = free_port()
+    robot = open_session(make_config(listen=[f"tcp/127.0.0.1:{port}"]))
+    onboard = open_session(make_config(connect=[f"tcp/127.0.0.1:{port}"]))
+    try:
+        yield robot, onboard
+    finally:
+        onboard.close()
+        robot.close()
+
+
+def _time(t: float):
+    ns = int(round(t * 1e9))
+    return T["builtin_interfaces/msg/Time"](ns // 10**9, ns % 10**9)
+
+
+def _header(t: float, frame: str):
+    return T["std_msgs/msg/Header"](_time(t), frame)
+
+
+def _scan(t: float) -> bytes:
+    ranges = np.full(360, 2.0, dtype=np.float32)
+    ranges[10:20] = np.inf  # free beams (REP-117)
+    ranges[90] = np.nan
+    m = T["sensor_msgs/msg/LaserScan"](
+        _header(t, "base_scan"), 0.0, 2 * math.pi - math.radians(1), math.radians(1), 0.0, 0.2,
+        0.12, 3.5, ranges, np.zeros(0, dtype=np.float32),
+    )  # fmt: skip
+    return bytes(TS.serialize_cdr(m, "sensor_msgs/msg/LaserScan"))
+
+
+def _odom(t: float, x: float, yaw: float) -> bytes:
+    g = T
+    q = g["geometry_msgs/msg/Quaternion"](0.0, 0.0, math.sin(yaw / 2), math.cos(yaw / 2))
+    pose = g["geometry_msgs/msg/Pose"](g["geometry_msgs/msg/Point"](x, 0.5, 0.0), q)
+    cov = np.zeros(36)
+    cov[0] = cov[7] = 1e-4
+    cov[35] = 4e-4
+    twist = g["geometry_msgs/msg/Twist"](
+        g["geometry_msgs/msg/Vector3"](0.2, 0.0, 0.0), g["geometry_msgs/msg/Vector3"](0, 0, 0.1)
+    )
+    m = g["nav_msgs/msg/Odometry"](
+        _header(t, "odom"),
+        "base_footprint",
+        g["geometry_msgs/msg/PoseWithCovariance"](pose, cov),
+        g["geometry_msgs/msg/TwistWithCovariance"](twist, np.zeros(36)),
+    )
+    return bytes(TS.serialize_cdr(m, "nav_msgs/msg/Odometry"))
+
+
+def _imu(t: float, wz: float) -> bytes:
+    g = T
+    v = g["geometry_msgs/msg/Vector3"]
+    cov = np.zeros(9)
+    cov[8] = 2.5e-5
+    m = g["sensor_msgs/msg/Imu"](
+        _header(t, "imu_link"), g["geometry_msgs/msg/Quaternion"](0.0, 0.0, 0.0, 1.0),
+        np.zeros(9), v(0.0, 0.0, wz), cov, v(0.1, 0.0, 9.8), np.zeros(9),
+    )  # fmt: skip
+    return bytes(TS.serialize_cdr(m, "sensor_msgs/msg/Imu"))
+
+
+def _put(session, topic: str, msgtype: str, payload: bytes, seq: int) -> None:
+    session.put(
+        topic_key(0, topic, msgtype), payload, attachment=attachment(seq, 1_000_000 * seq, GID)
+    )
+
+
+def test_robot_topics_arrive_as_messages_in_ros_units(pair):
+    robot, onboard = pair
+    bridge = RmwZenohBridge(onboard, clock=lambda: 100.0)
+    try:
+        got: list = []
+
+        def everything_arrived() -> bool:  # late discovery samples (stamp 12.5) may come too
+            got.extend(m for m in bridge.poll() if m.header.stamp > 12.55)
+            return len(got) >= 3
+
+        # Discovery takes a moment: publish until the first samples arrive.
+        assert wait_for(lambda: (_put(robot, "/odom", "nav_msgs/msg/Odometry",
+                                      _odom(12.5, 1.0, 0.3), 1) or bridge.counters.received),
+                        timeout_s=10.0)  # fmt: skip
+        _put(robot, "/scan", "sensor_msgs/msg/LaserScan", _scan(12.6), 1)
+        _put(robot, "/odom", "nav_msgs/msg/Odometry", _odom(12.65, 1.1, -0.4), 5)
+        _put(robot, "/imu", "sensor_msgs/msg/Imu", _imu(12.66, 0.25), 1)
+        assert wait_for(everything_arrived, timeout_s=5.0)
+        scan = next(m for m in got if isinstance(m, Scan))
+        assert scan.header.stamp == pytest.approx(12.6) and scan.header.frame_id == "base_scan"
+        assert len(scan.ranges) == 360 and np.isinf(scan.ranges[15]) and np.isnan(scan.ranges[90])
+        assert scan.range_max == pytest.approx(3.5)
+        odom = next(m for m in got if isinstance(m, Odometry))
+        assert odom.header.stamp == pytest.approx(12.65)
+        assert (odom.pose.x, odom.pose.y, odom.pose.yaw) == pytest.approx((1.1, 0.5, -0.4))
+        assert (odom.v, odom.w) == pytest.approx((0.2, 0.1))
+        assert odom.pose_covariance[2, 2] == pytest.approx(4e-4)
+        imu = next(m for m in got if isinstance(m, Imu))
+        assert imu.wz == pytest.approx(0.25) and imu.wz_variance == pytest.approx(2.5e-5)
+        # The odometry publisher skipped sequence numbers 2-4: three messages lost.
+        assert bridge.counters.lost.get("/odom", 0) >= 3
+    finally:
+        bridge.close()
+
+
+def test_a_malformed_sample_is_counted_and_dropped_never_raised(pair):
+    robot, onboard = pair
+    bridge = RmwZenohBridge(onboard)
+    try:
+        key = topic_key(0, "/scan", "sensor_msgs/msg/LaserScan")
+
+        def sent_and_counted() -> bool:
+            robot.put(key, b"\x00\x01\x00\x00garbage", attachment=attachment(1, 0, GID))
+            return bridge.counters.malformed.get("/scan", 0) > 0
+
+        assert wait_for(sent_and_counted, timeout_s=10.0)
+        robot.put(key, _scan(1.0), attachment=b"short")  # a bad attachment: dropped too
+        _put(robot, "/scan", "sensor_msgs/msg/LaserScan", _scan(2.0), 2)
+        assert wait_for(lambda: bridge.counters.received.get("/scan", 0) >= 1)
+        assert bridge.counters.malformed["/scan"] >= 2
+        assert all(isinstance(m, Scan) and m.header.stamp == 2.0 for m in bridge.poll())
+        # A publisher with the wrong type hash is never delivered (its key differs).
+        wrong = key.rsplit("/", 1)[0] + "/RIHS01_" + "0" * 64
+        before = dict(bridge.counters.received), dict(bridge.counters.malformed)
+        robot.put(wrong, _scan(3.0), attachment=attachment(3, 0, GID))
+        _put(robot, "/imu", "sensor_msgs/msg/Imu", _imu(3.1, 0.0), 1)  # a marker sent after it
+        assert wait_for(lambda: bridge.counters.received.get("/imu", 0) == 1)
+        assert bridge.counters.received.get("/scan") == before[0].get("/scan")
+        assert bridge.counters.malformed == before[1]
+    finally:
+        bridge.close()
+
+
+@pytest.mark.parametrize("msgtype", ["geometry_msgs/msg/TwistStamped", "geometry_msgs/msg/Twist"])
+def test_commands_reach_a_ros_subscriber_with_consecutive_sequence_numbers(pair, msgtype):
+    robot, onboard = pair
+    samples = []
+    sub = robot.declare_subscriber(topic_key(0, "/cmd_vel", msgtype), samples.append)
+    bridge = RmwZenohBridge(onboard, cmd=TopicSpec("/cmd_vel", msgtype), clock=lambda: 50.0)
+    try:
+        assert wait_for(lambda: bridge.send(Twist(0.0, 0.0, 49.9)) or samples, timeout_s=10.0)
+        for i in range(3):
+            bridge.send(Twist(0.1 * i, -0.5, 50.0 + 0.1 * i))
+
+        def decoded():  # (message, attachment) of the three commands (w = -0.5), in order
+            out = []
+            for s in list(samples):
+                m = TS.deserialize_cdr(s.payload.to_bytes(), msgtype)
+                tw = m.twist if msgtype.endswith("Stamped") else m
+                if tw.angular.z == -0.5:
+                    out.append((m, tw, parse_attachment(s.attachment.to_bytes())))
+            return out
+
+        assert wait_for(lambda: len(decoded()) >= 3)
+        seqs = []
+        for i, (m, tw, (seq, t_ns, gid)) in enumerate(decoded()):
+            assert tw.linear.x == pytest.approx(0.1 * i)
+            if msgtype.endswith("Stamped"):
+                stamp = m.header.stamp.sec + m.header.stamp.nanosec * 1e-9
+                assert stamp == pytest.approx(50.0 + 0.1 * i) and m.header.frame_id
+            assert t_ns == 50_000_000_000 and len(gid) == 16
+            seqs.append(seq)
+        assert seqs == list(range(seqs[0], seqs[0] + 3)) and seqs[0] >= 2
+        with pytest.raises(ValueError, match="non-finite"):
+            bridge.send(Twist(math.nan, 0.0, 50.0))
+    finally:
+        bridge.close()
+        sub.undeclare()
+
+
+def test_the_node_and_its_topics_show_in_the_ros_graph(pair):
+    robot, onboard = pair
+    bridge = RmwZenohBridge(onboard, node="sprayer", namespace="/farm")
+    try:
+        keys: set[str] = set()
+
+        def graph() -> bool:
+            for r in robot.liveliness().get("@ros2_lv/0/**", timeout=1.0):
+                if r.ok is not None:
+                    keys.add(str(r.ok.key_expr))
+            return len(keys) >= 5
+
+        assert wait_for(graph, timeout_s=10.0)
+        zid = str(onboard.zid())
+        assert f"@ros2_lv/0/{zid}/0/0/NN/%/%farm/sprayer" in keys
+        kinds = sorted(k.split("/")[5] for k in keys if k.split("/")[2] == zid)
+        assert kinds == ["MP", "MS", "MS", "MS", "NN"]
+        assert any("/%cmd_vel/geometry_msgs::msg::dds_::TwistStamped_/" in k for k in keys)
+    finally:
+        bridge.close()

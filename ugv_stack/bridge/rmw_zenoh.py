@@ -1,0 +1,295 @@
+"""ROS 2 Jazzy over zenoh without rclpy: rmw_zenoh_cpp's wire format (0.2.4 and later).
+
+A robot that runs ``RMW_IMPLEMENTATION=rmw_zenoh_cpp`` (turtlebot3_node, the LDS driver) publishes
+each topic on one zenoh key and reads its subscriptions from one key; this module speaks that
+format from eclipse-zenoh directly, so the onboard process needs no ROS installation:
+
+* key ``<domain>/<topic without the leading slash>/<pkg>::msg::dds_::<Name>_/<RIHS01 type hash>``
+  (:func:`topic_key`); a subscriber with a wrong type name or hash receives nothing;
+* payload: CDR with its 4-byte encapsulation header, as rosbag2 stores it (``rosbags``' Jazzy
+  typestore encodes and decodes it);
+* attachment, required by ROS subscribers: int64 LE sequence number (from 1, +1 per message),
+  int64 LE source time [ns since the UNIX epoch], the GID length (16) and 16 GID bytes
+  (:func:`attachment`, :func:`parse_attachment`);
+* graph: liveliness tokens under the hermetic ``@ros2_lv`` prefix for the node and each of its
+  publishers and subscriptions, so ``ros2 node list`` and ``ros2 topic info`` show it.
+
+:class:`RmwZenohBridge` subscribes to /scan, /odom and /imu and hands their messages over as
+:mod:`ugv_stack.messages` (converted by :func:`ugv_stack.bridge.rosbag.convert`, the function the
+bag replay uses), and publishes the runtime's commands on /cmd_vel as TwistStamped (Jazzy's
+turtlebot3 bringup) or Twist. zenoh delivers samples on its own threads: the bridge keeps them in a
+bounded inbox that the control loop empties with :meth:`RmwZenohBridge.poll`. A sample that does
+not decode, or carries a malformed attachment, is counted and dropped, never raised; a gap in a
+publisher's sequence numbers is counted as lost messages. The facts come from
+``../shared/reference/rmw_zenoh_wire.md``; no live rmw_zenoh node was available to check them.
+"""
+
+from __future__ import annotations
+
+import itertools
+import os
+import struct
+import threading
+import time
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+from ugv_stack.bridge.rosbag import convert
+from ugv_stack.messages import Imu, Odometry, Scan, Twist
+
+# RIHS01 type hashes (REP-2016) of ROS 2 Jazzy's messages, as rmw_zenoh puts them in the key.
+TYPE_HASHES = {
+    "sensor_msgs/msg/LaserScan": (
+        "RIHS01_64c191398013af96509d518dac71d5164f9382553fce5c1f8cca5be7924bd828"
+    ),
+    "nav_msgs/msg/Odometry": (
+        "RIHS01_3cc97dc7fb7502f8714462c526d369e35b603cfc34d946e3f2eda2766dfec6e0"
+    ),
+    "sensor_msgs/msg/Imu": (
+        "RIHS01_7d9a00ff131080897a5ec7e26e315954b8eae3353c3f995c55faf71574000b5b"
+    ),
+    "geometry_msgs/msg/Twist": (
+        "RIHS01_9c45bf16fe0983d80e3cfe750d6835843d265a9a6c46bd2e609fcddde6fb8d2a"
+    ),
+    "geometry_msgs/msg/TwistStamped": (
+        "RIHS01_5f0fcd4f81d5d06ad9b4c4c63e3ea51b82d6ae4d0558f1d475229b1121db6f64"
+    ),
+}
+GID_LEN = 16
+ATTACHMENT_LEN = 8 + 8 + 1 + GID_LEN  # 33 bytes
+# QoS fields of the liveliness tokens (defaults left empty): SensorDataQoS and "keep last 10".
+QOS_SENSOR_DATA = "2::,5:,:,:,,"
+QOS_DEFAULT_10 = "::,10:,:,:,,"
+INBOX_MAX = 512  # messages kept between two polls (the oldest are dropped beyond it)
+
+
+@dataclass(frozen=True)
+class TopicSpec:
+    """One ROS topic the bridge uses: name (with the leading slash), type and QoS string."""
+
+    name: str
+    msgtype: str
+    qos: str = QOS_DEFAULT_10
+
+
+# What turtlebot3_node and the LDS driver publish on Jazzy (../shared/reference/turtlebot3.md).
+ROBOT_TOPICS = (
+    TopicSpec("/scan", "sensor_msgs/msg/LaserScan", QOS_SENSOR_DATA),
+    TopicSpec("/odom", "nav_msgs/msg/Odometry"),
+    TopicSpec("/imu", "sensor_msgs/msg/Imu"),
+)
+CMD_TOPIC = TopicSpec("/cmd_vel", "geometry_msgs/msg/TwistStamped")
+
+
+def dds_type_name(msgtype: str) -> str:
+    """``pkg/msg/Name`` -> ``pkg::msg::dds_::Name_`` (the DDS name rmw_zenoh keys carry)."""
+    pkg, kind, name = msgtype.split("/")
+    return f"{pkg}::{kind}::dds_::{name}_"
+
+
+def type_hash(msgtype: str) -> str:
+    try:
+        return TYPE_HASHES[msgtype]
+    except KeyError:
+        raise ValueError(f"no type hash for {msgtype!r}; known: {sorted(TYPE_HASHES)}") from None
+
+
+def topic_key(domain: int, topic: str, msgtype: str) -> str:
+    """The zenoh key of ``topic`` (e.g. ``/cmd_vel``) of ``msgtype`` in ROS domain ``domain``."""
+    name = topic.strip("/")
+    if not name:
+        raise ValueError(f"topic name {topic!r} is empty")
+    return f"{int(domain)}/{name}/{dds_type_name(msgtype)}/{type_hash(msgtype)}"
+
+
+def attachment(seq: int, t_ns: int, gid: bytes) -> bytes:
+    """The 33-byte attachment of one sample: sequence number, source time [ns], GID."""
+    if len(gid) != GID_LEN:
+        raise ValueError(f"GID must be {GID_LEN} bytes, got {len(gid)}")
+    return struct.pack("<qqB", seq, t_ns, GID_LEN) + bytes(gid)
+
+
+def parse_attachment(raw: bytes) -> tuple[int, int, bytes]:
+    """(sequence number, source time [ns], GID) of an attachment; ValueError if malformed."""
+    if len(raw) != ATTACHMENT_LEN:
+        raise ValueError(f"attachment of {len(raw)} bytes, expected {ATTACHMENT_LEN}")
+    seq, t_ns, n = struct.unpack_from("<qqB", raw)
+    if n != GID_LEN:
+        raise ValueError(f"attachment GID length {n}, expected {GID_LEN}")
+    return seq, t_ns, bytes(raw[17:])
+
+
+def mangle(name: str) -> str:
+    """A name in a liveliness key: ``/`` becomes ``%``; empty is ``%``."""
+    return name.replace("/", "%") if name else "%"
+
+
+def node_token(domain: int, zid: str, node_id: int, namespace: str, node: str, enclave="") -> str:
+    """The liveliness key that announces a node."""
+    return (
+        f"@ros2_lv/{int(domain)}/{zid}/{node_id}/{node_id}/NN/{mangle(enclave)}/"
+        f"{mangle(namespace)}/{node}"
+    )
+
+
+def entity_token(
+    domain: int,
+    zid: str,
+    node_id: int,
+    entity_id: int,
+    kind: str,
+    namespace: str,
+    node: str,
+    spec: TopicSpec,
+    enclave: str = "",
+) -> str:
+    """The liveliness key that announces a publisher (``MP``) or subscription (``MS``)."""
+    if kind not in ("MP", "MS", "SS", "SC"):
+        raise ValueError(f"entity kind {kind!r}: expected MP, MS, SS or SC")
+    return (
+        f"@ros2_lv/{int(domain)}/{zid}/{node_id}/{entity_id}/{kind}/{mangle(enclave)}/"
+        f"{mangle(namespace)}/{node}/{mangle(spec.name)}/{dds_type_name(spec.msgtype)}/"
+        f"{type_hash(spec.msgtype)}/{spec.qos}"
+    )
+
+
+def _typestore():
+    from rosbags.typesys import Stores, get_typestore
+
+    return get_typestore(Stores.ROS2_JAZZY)
+
+
+@dataclass
+class BridgeCounters:
+    """What happened to samples (all counts, per topic where keyed)."""
+
+    received: dict[str, int] = field(default_factory=dict)
+    malformed: dict[str, int] = field(default_factory=dict)  # CDR or attachment did not decode
+    lost: dict[str, int] = field(default_factory=dict)  # sequence-number gaps
+    dropped: int = 0  # inbox overflow (the control loop did not poll)
+    published: int = 0
+
+
+class RmwZenohBridge:
+    """The robot's ROS 2 topics over an open zenoh ``session``; see the module docstring.
+
+    ``clock`` gives wall time [s] (the attachments' source time and the stamp of a command
+    published as plain Twist); ``cmd`` chooses /cmd_vel's type (TwistStamped on Jazzy, Twist for
+    robots brought up without ``enable_stamped_cmd_vel``).
+    """
+
+    def __init__(
+        self,
+        session,
+        *,
+        domain: int = 0,
+        node: str = "ugv_stack",
+        namespace: str = "",
+        topics: tuple[TopicSpec, ...] = ROBOT_TOPICS,
+        cmd: TopicSpec = CMD_TOPIC,
+        cmd_frame: str = "base_footprint",
+        clock: Callable[[], float] = time.time,
+    ) -> None:
+        if cmd.msgtype not in ("geometry_msgs/msg/TwistStamped", "geometry_msgs/msg/Twist"):
+            raise ValueError(f"/cmd_vel type {cmd.msgtype!r}: expected Twist or TwistStamped")
+        self.session = session
+        self.domain = int(domain)
+        self.clock = clock
+        self.cmd = cmd
+        self.cmd_frame = cmd_frame
+        self.counters = BridgeCounters()
+        self._store = _typestore()
+        self._lock = threading.Lock()
+        self._inbox: deque[Scan | Odometry | Imu] = deque()
+        self._last_seq: dict[tuple[str, bytes], int] = {}
+        self._gid = os.urandom(GID_LEN)
+        self._seq = itertools.count(1)
+        self._subs, self._tokens = [], []
+        zid = str(session.zid())
+        ids = itertools.count(0)  # one counter per context: the node first, then its entities
+        node_id = next(ids)
+        self._tokens.append(
+            session.liveliness().declare_token(
+                node_token(self.domain, zid, node_id, namespace, node)
+            )
+        )
+        for spec in topics:
+            key = topic_key(self.domain, spec.name, spec.msgtype)
+            self._subs.append(session.declare_subscriber(key, self._on_sample(spec)))
+            token = entity_token(self.domain, zid, node_id, next(ids), "MS", namespace, node, spec)
+            self._tokens.append(session.liveliness().declare_token(token))
+        self.cmd_key = topic_key(self.domain, cmd.name, cmd.msgtype)
+        self._pub = session.declare_publisher(self.cmd_key)
+        token = entity_token(self.domain, zid, node_id, next(ids), "MP", namespace, node, cmd)
+        self._tokens.append(session.liveliness().declare_token(token))
+
+    # -- receiving --------------------------------------------------------------------
+    def _on_sample(self, spec: TopicSpec):
+        def on_sample(sample) -> None:  # a zenoh thread: never raise
+            c = self.counters
+            try:
+                raw = sample.payload.to_bytes()
+                att = sample.attachment
+                seq = gid = None
+                if att is not None:
+                    seq, _, gid = parse_attachment(att.to_bytes())
+                m = self._store.deserialize_cdr(raw, spec.msgtype)
+                _, msg = convert(spec.msgtype, m, self.clock())
+            except Exception:  # noqa: BLE001 - any undecodable sample is counted, not raised
+                with self._lock:
+                    c.malformed[spec.name] = c.malformed.get(spec.name, 0) + 1
+                return
+            with self._lock:
+                c.received[spec.name] = c.received.get(spec.name, 0) + 1
+                if seq is not None:
+                    last = self._last_seq.get((spec.name, gid))
+                    if last is not None and seq > last + 1:
+                        c.lost[spec.name] = c.lost.get(spec.name, 0) + seq - last - 1
+                    self._last_seq[(spec.name, gid)] = seq
+                if len(self._inbox) >= INBOX_MAX:
+                    self._inbox.popleft()
+                    c.dropped += 1
+                self._inbox.append(msg)
+
+        return on_sample
+
+    def poll(self) -> list[Scan | Odometry | Imu]:
+        """The messages received since the last poll, in arrival order."""
+        with self._lock:
+            out = list(self._inbox)
+            self._inbox.clear()
+        return out
+
+    # -- sending ----------------------------------------------------------------------
+    def encode_cmd(self, cmd: Twist) -> bytes:
+        """CDR of ``cmd`` as /cmd_vel's type (TwistStamped: stamped with ``cmd.stamp`` [s])."""
+        T = self._store.types
+        vec, tw = T["geometry_msgs/msg/Vector3"], T["geometry_msgs/msg/Twist"]
+        twist = tw(vec(float(cmd.v), 0.0, 0.0), vec(0.0, 0.0, float(cmd.w)))
+        if self.cmd.msgtype == "geometry_msgs/msg/Twist":
+            msg = twist
+        else:
+            ns = max(int(round(float(cmd.stamp) * 1e9)), 0)
+            stamp = T["builtin_interfaces/msg/Time"](ns // 1_000_000_000, ns % 1_000_000_000)
+            header = T["std_msgs/msg/Header"](stamp, self.cmd_frame)
+            msg = T["geometry_msgs/msg/TwistStamped"](header, twist)
+        return bytes(self._store.serialize_cdr(msg, self.cmd.msgtype))
+
+    def send(self, cmd: Twist) -> None:
+        """Publish one command on /cmd_vel with its attachment (a non-finite one is refused)."""
+        if not cmd.is_finite():
+            raise ValueError(f"refusing to publish a non-finite command: {cmd}")
+        payload = self.encode_cmd(cmd)
+        att = attachment(next(self._seq), int(self.clock() * 1e9), self._gid)
+        self._pub.put(payload, attachment=att)
+        self.counters.published += 1
+
+    def close(self) -> None:
+        """Undeclare the subscriptions, the publisher and the graph tokens."""
+        for x in (*self._subs, self._pub, *self._tokens):
+            try:
+                x.undeclare()
+            except Exception:  # noqa: BLE001 - already closed with the session
+                pass
+        self._subs, self._tokens = [], []
