@@ -255,3 +255,35 @@ def test_the_node_and_its_topics_show_in_the_ros_graph(pair):
         assert any("/%cmd_vel/geometry_msgs::msg::dds_::TwistStamped_/" in k for k in keys)
     finally:
         bridge.close()
+
+
+def test_the_codec_round_trips_robot_messages_through_cdr():
+    from ugv_stack.bridge.rmw_zenoh import RosCodec
+    from ugv_stack.messages import Header, Pose2D
+
+    codec = RosCodec()
+    ranges = np.linspace(0.2, 3.4, 412)
+    ranges[[3, 7]] = np.inf, np.nan
+    scan = Scan(Header(1.7e9 + 0.25, "base_scan"), -3.1, 3.1, 6.2 / 411, 0.16, 8.0, ranges)
+    odom = Odometry(
+        Header(1.7e9 + 0.3, "odom"), Pose2D(2.0, -1.0, 2.9), 0.21, -0.4, "base_footprint",
+        np.diag([1e-4, 2e-4, 3e-4]), np.diag([5e-4, 0.0, 6e-4]),
+    )  # fmt: skip
+    imu = Imu(Header(1.7e9 + 0.31, "imu_link"), -0.4, 2e-5, 0.1, 0.0)
+    for m in (scan, odom, imu):
+        msgtype, raw = codec.encode(m)
+        assert raw[:4] == b"\x00\x01\x00\x00"  # CDR little endian
+        back = codec.decode(msgtype, raw, 0.0)
+        assert type(back) is type(m) and back.header.frame_id == m.header.frame_id
+        assert back.header.stamp == pytest.approx(m.header.stamp, abs=1e-6)
+    s2 = codec.decode("sensor_msgs/msg/LaserScan", codec.scan(scan), 0.0)
+    assert np.allclose(s2.ranges, ranges.astype(np.float32), equal_nan=True)
+    o2 = codec.decode("nav_msgs/msg/Odometry", codec.odometry(odom), 0.0)
+    assert (o2.pose.x, o2.pose.y, o2.pose.yaw, o2.v, o2.w) == pytest.approx(
+        (2.0, -1.0, 2.9, 0.21, -0.4)
+    )
+    assert np.allclose(o2.pose_covariance, odom.pose_covariance)
+    i2 = codec.decode("sensor_msgs/msg/Imu", codec.imu(imu), 0.0)
+    assert (i2.wz, i2.wz_variance) == pytest.approx((-0.4, 2e-5))
+    with pytest.raises(TypeError):
+        codec.encode(Twist(0.0, 0.0))

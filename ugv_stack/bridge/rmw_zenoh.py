@@ -27,6 +27,7 @@ publisher's sequence numbers is counted as lost messages. The facts come from
 from __future__ import annotations
 
 import itertools
+import math
 import os
 import struct
 import threading
@@ -34,6 +35,8 @@ import time
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
+
+import numpy as np
 
 from ugv_stack.bridge.rosbag import convert
 from ugv_stack.messages import Imu, Odometry, Scan, Twist
@@ -160,6 +163,109 @@ def _typestore():
     return get_typestore(Stores.ROS2_JAZZY)
 
 
+class RosCodec:
+    """CDR of the robot's messages (ROS 2 Jazzy) to and from :mod:`ugv_stack.messages`: what a
+    robot-side emulator or a recorder needs; decoding uses the bag replay's conversion."""
+
+    def __init__(self) -> None:
+        self.store = _typestore()
+        self.T = self.store.types
+
+    def _time(self, t: float):
+        ns = max(int(round(float(t) * 1e9)), 0)
+        return self.T["builtin_interfaces/msg/Time"](ns // 1_000_000_000, ns % 1_000_000_000)
+
+    def _header(self, stamp: float, frame: str):
+        return self.T["std_msgs/msg/Header"](self._time(stamp), frame)
+
+    def _ser(self, m, msgtype: str) -> bytes:
+        return bytes(self.store.serialize_cdr(m, msgtype))
+
+    def decode(self, msgtype: str, payload: bytes, t_recv: float):
+        """The :mod:`ugv_stack.messages` object of one CDR sample (``t_recv`` [s]: the stamp of
+        a message without a header); raises on a sample that does not decode."""
+        return convert(msgtype, self.store.deserialize_cdr(payload, msgtype), t_recv)[1]
+
+    def scan(self, m: Scan) -> bytes:
+        inten = np.zeros(0, np.float32) if m.intensities is None else m.intensities
+        msg = self.T["sensor_msgs/msg/LaserScan"](
+            self._header(m.header.stamp, m.header.frame_id or "base_scan"),
+            float(m.angle_min),
+            float(m.angle_max),
+            float(m.angle_increment),
+            float(m.time_increment),
+            float(m.scan_time),
+            float(m.range_min),
+            float(m.range_max),
+            np.asarray(m.ranges, dtype=np.float32),
+            np.asarray(inten, dtype=np.float32),
+        )
+        return self._ser(msg, "sensor_msgs/msg/LaserScan")
+
+    def odometry(self, m: Odometry) -> bytes:
+        T = self.T
+        q = T["geometry_msgs/msg/Quaternion"](
+            0.0, 0.0, math.sin(m.pose.yaw / 2), math.cos(m.pose.yaw / 2)
+        )
+        pose = T["geometry_msgs/msg/Pose"](T["geometry_msgs/msg/Point"](m.pose.x, m.pose.y, 0.0), q)
+
+        def cov6(c) -> np.ndarray:  # our 3x3 over (x, y, yaw) -> ROS 6x6 over (x y z r p yaw)
+            out = np.zeros((6, 6))
+            if c is not None:
+                out[np.ix_((0, 1, 5), (0, 1, 5))] = np.asarray(c, dtype=np.float64)
+            return out.ravel()
+
+        vec = T["geometry_msgs/msg/Vector3"]
+        twist = T["geometry_msgs/msg/Twist"](vec(float(m.v), 0.0, 0.0), vec(0.0, 0.0, float(m.w)))
+        msg = T["nav_msgs/msg/Odometry"](
+            self._header(m.header.stamp, m.header.frame_id or "odom"),
+            m.child_frame_id,
+            T["geometry_msgs/msg/PoseWithCovariance"](pose, cov6(m.pose_covariance)),
+            T["geometry_msgs/msg/TwistWithCovariance"](twist, cov6(m.twist_covariance)),
+        )
+        return self._ser(msg, "nav_msgs/msg/Odometry")
+
+    def imu(self, m: Imu) -> bytes:
+        T = self.T
+        vec = T["geometry_msgs/msg/Vector3"]
+        orientation_cov = np.zeros(9)
+        orientation_cov[0] = -1.0  # REP-145: no orientation estimate
+        gyro_cov = np.zeros(9)
+        gyro_cov[8] = float(m.wz_variance)
+        msg = T["sensor_msgs/msg/Imu"](
+            self._header(m.header.stamp, m.header.frame_id or "imu_link"),
+            T["geometry_msgs/msg/Quaternion"](0.0, 0.0, 0.0, 1.0),
+            orientation_cov,
+            vec(0.0, 0.0, float(m.wz)),
+            gyro_cov,
+            vec(float(m.ax), float(m.ay), 9.80665),
+            np.zeros(9),
+        )
+        return self._ser(msg, "sensor_msgs/msg/Imu")
+
+    def twist(self, cmd: Twist, msgtype: str, frame: str = "base_footprint") -> bytes:
+        """CDR of ``cmd`` as Twist or TwistStamped (stamped with ``cmd.stamp`` [s])."""
+        T = self.T
+        vec = T["geometry_msgs/msg/Vector3"]
+        tw = T["geometry_msgs/msg/Twist"](vec(float(cmd.v), 0.0, 0.0), vec(0.0, 0.0, float(cmd.w)))
+        if msgtype == "geometry_msgs/msg/Twist":
+            return self._ser(tw, msgtype)
+        if msgtype != "geometry_msgs/msg/TwistStamped":
+            raise ValueError(f"command type {msgtype!r}: expected Twist or TwistStamped")
+        msg = T["geometry_msgs/msg/TwistStamped"](self._header(cmd.stamp, frame), tw)
+        return self._ser(msg, msgtype)
+
+    def encode(self, m: Scan | Odometry | Imu) -> tuple[str, bytes]:
+        """(ROS type, CDR) of a robot message."""
+        if isinstance(m, Scan):
+            return "sensor_msgs/msg/LaserScan", self.scan(m)
+        if isinstance(m, Odometry):
+            return "nav_msgs/msg/Odometry", self.odometry(m)
+        if isinstance(m, Imu):
+            return "sensor_msgs/msg/Imu", self.imu(m)
+        raise TypeError(f"no ROS encoding for {type(m).__name__}")
+
+
 @dataclass
 class BridgeCounters:
     """What happened to samples (all counts, per topic where keyed)."""
@@ -199,7 +305,7 @@ class RmwZenohBridge:
         self.cmd = cmd
         self.cmd_frame = cmd_frame
         self.counters = BridgeCounters()
-        self._store = _typestore()
+        self.codec = RosCodec()
         self._lock = threading.Lock()
         self._inbox: deque[Scan | Odometry | Imu] = deque()
         self._last_seq: dict[tuple[str, bytes], int] = {}
@@ -234,8 +340,7 @@ class RmwZenohBridge:
                 seq = gid = None
                 if att is not None:
                     seq, _, gid = parse_attachment(att.to_bytes())
-                m = self._store.deserialize_cdr(raw, spec.msgtype)
-                _, msg = convert(spec.msgtype, m, self.clock())
+                msg = self.codec.decode(spec.msgtype, raw, self.clock())
             except Exception:  # noqa: BLE001 - any undecodable sample is counted, not raised
                 with self._lock:
                     c.malformed[spec.name] = c.malformed.get(spec.name, 0) + 1
@@ -262,25 +367,11 @@ class RmwZenohBridge:
         return out
 
     # -- sending ----------------------------------------------------------------------
-    def encode_cmd(self, cmd: Twist) -> bytes:
-        """CDR of ``cmd`` as /cmd_vel's type (TwistStamped: stamped with ``cmd.stamp`` [s])."""
-        T = self._store.types
-        vec, tw = T["geometry_msgs/msg/Vector3"], T["geometry_msgs/msg/Twist"]
-        twist = tw(vec(float(cmd.v), 0.0, 0.0), vec(0.0, 0.0, float(cmd.w)))
-        if self.cmd.msgtype == "geometry_msgs/msg/Twist":
-            msg = twist
-        else:
-            ns = max(int(round(float(cmd.stamp) * 1e9)), 0)
-            stamp = T["builtin_interfaces/msg/Time"](ns // 1_000_000_000, ns % 1_000_000_000)
-            header = T["std_msgs/msg/Header"](stamp, self.cmd_frame)
-            msg = T["geometry_msgs/msg/TwistStamped"](header, twist)
-        return bytes(self._store.serialize_cdr(msg, self.cmd.msgtype))
-
     def send(self, cmd: Twist) -> None:
         """Publish one command on /cmd_vel with its attachment (a non-finite one is refused)."""
         if not cmd.is_finite():
             raise ValueError(f"refusing to publish a non-finite command: {cmd}")
-        payload = self.encode_cmd(cmd)
+        payload = self.codec.twist(cmd, self.cmd.msgtype, self.cmd_frame)
         att = attachment(next(self._seq), int(self.clock() * 1e9), self._gid)
         self._pub.put(payload, attachment=att)
         self.counters.published += 1
