@@ -1,0 +1,180 @@
+"""The runtime driving a ROS 2 robot over rmw_zenoh, in wall-clock time (no ground truth).
+
+:class:`RosSession` is what :class:`sim.sil.SilSession` is for the simulator: goals in, status
+changes out, one control tick per :meth:`RosSession.step`. Each step hands the messages the
+bridge received since the last one to the runtime, ticks it at the wall-clock time ``clock()``
+(ROS stamps are wall time on the robot) and publishes its command, so /cmd_vel carries a fresh
+command every period whether or not the runtime has a goal: turtlebot3_node stops the wheels when
+commands stop coming.
+
+Frames: the robot's odometry starts wherever it booted; the field frame is the map's. The first
+finite odometry message anchors ``map -> odom`` so that the robot stands at ``start`` (a field
+pose the operator gives, as an initial pose is given to AMCL); the scan-to-map localisation then
+keeps it right.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from ugv_stack.field import FieldMap
+from ugv_stack.messages import Goal, GoalStatus, Odometry, Pose2D
+from ugv_stack.runtime import Runtime, RuntimeConfig, TickOutput
+
+
+def map_from_odom(start: Pose2D, odom: Pose2D) -> Pose2D:
+    """The ``map -> odom`` transform that puts the odometry pose ``odom`` at field pose
+    ``start``: M with M * odom = start."""
+    yaw = start.yaw - odom.yaw
+    c, s = math.cos(yaw), math.sin(yaw)
+    return Pose2D(
+        start.x - (c * odom.x - s * odom.y),
+        start.y - (s * odom.x + c * odom.y),
+        math.atan2(math.sin(yaw), math.cos(yaw)),
+    )
+
+
+@dataclass
+class RosGoalResult:
+    """One goal as the robot itself saw it: outcome, time [s], estimated path and final error [m]."""
+
+    goal_id: str
+    crop_id: str
+    outcome: str  # sprayed | failed:<reason> | cancelled
+    time_s: float
+    path_m: float
+    final_error_m: float  # estimated distance to the spray point at the end
+
+
+@dataclass
+class RosResult:
+    """What a ROS session did, from the robot's own estimates."""
+
+    goals: list[RosGoalResult] = field(default_factory=list)
+    trajectory: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))  # estimated [m]
+    interventions: list[dict] = field(default_factory=list)
+    ticks: int = 0
+    wall_s: float = 0.0
+
+
+class RosSession:
+    """The runtime, a :class:`~ugv_stack.bridge.rmw_zenoh.RmwZenohBridge` and the goal in hand.
+
+    ``clock`` gives wall time [s]; tests pass their own.
+    """
+
+    def __init__(
+        self,
+        fm: FieldMap,
+        policy,
+        bridge,
+        *,
+        start: Pose2D,
+        supervisor: bool = True,
+        config: RuntimeConfig | None = None,
+        clock: Callable[[], float] = time.time,
+    ) -> None:
+        cfg = replace(config or RuntimeConfig(), use_supervisor=supervisor)
+        self.fm, self.bridge, self.clock, self.start = fm, bridge, clock, start
+        self.runtime = Runtime(policy, fm, cfg)
+        self.anchored = False
+        self.last_output: TickOutput | None = None
+        self._goal: Goal | None = None
+        self._goal_t0 = 0.0
+        self._goal_path = 0.0
+        self._last_xy: tuple[float, float] | None = None
+        self._traj: list[tuple[float, float]] = []
+        self._interventions: list[dict] = []
+        self._results: list[RosGoalResult] = []
+        self.goal_points: list[tuple[float, float, str]] = []
+        self._t0 = time.perf_counter()
+        self.ticks = 0
+
+    @property
+    def goal(self) -> Goal | None:
+        return self._goal
+
+    def set_goal(self, goal: Goal) -> list[GoalStatus]:
+        """Start ``goal``; returns the runtime's status changes (``active`` or ``failed``)."""
+        self._goal, self._goal_t0, self._goal_path = goal, self.clock(), 0.0
+        self.goal_points.append((goal.x, goal.y, goal.crop_id))
+        statuses = self.runtime.set_goal(goal, self.clock())
+        if statuses and statuses[-1].state == "failed":
+            self._finish(f"failed:{statuses[-1].reason}")
+        return statuses
+
+    def cancel(self) -> list[GoalStatus]:
+        if self._goal is None:
+            return []
+        st = self.runtime.cancel(self._goal.goal_id, self.clock())
+        self._finish("cancelled")
+        return st
+
+    def _finish(self, outcome: str) -> None:
+        g = self._goal
+        if g is None:
+            return
+        err = math.nan
+        if self._last_xy is not None:
+            err = math.hypot(g.x - self._last_xy[0], g.y - self._last_xy[1])
+        self._results.append(
+            RosGoalResult(
+                g.goal_id, g.crop_id, outcome, self.clock() - self._goal_t0, self._goal_path, err
+            )
+        )
+        self._goal = None
+        self.runtime.set_goal(None, self.clock())
+
+    def _anchor(self, m: Odometry) -> None:
+        p = m.pose
+        if all(math.isfinite(float(v)) for v in (p.x, p.y, p.yaw)):
+            self.runtime.map_from_odom = map_from_odom(self.start, p)
+            self.anchored = True
+
+    def step(self) -> tuple[TickOutput, list[GoalStatus], str | None]:
+        """One control tick: messages in, runtime, command out. Returns the runtime's output,
+        its status changes and, when the current goal ended this tick, its outcome."""
+        rt = self.runtime
+        for m in self.bridge.poll():
+            if not self.anchored and isinstance(m, Odometry):
+                self._anchor(m)
+            rt.handle(m)
+        now = self.clock()
+        out = rt.tick(now)
+        self.bridge.send(out.cmd)
+        self.ticks += 1
+        if out.pose is not None:
+            xy = (out.pose.x, out.pose.y)
+            if self._last_xy is not None and self._goal is not None:
+                self._goal_path += math.hypot(xy[0] - self._last_xy[0], xy[1] - self._last_xy[1])
+            self._last_xy = xy
+            self._traj.append(xy)
+        for e in out.events:
+            x, y = self._last_xy if self._last_xy is not None else (math.nan, math.nan)
+            self._interventions.append(
+                {"rule": e.rule, "reason": e.reason, "x": x, "y": y, "t": now}
+            )
+        outcome = None
+        for st in out.statuses:
+            if st.state == "sprayed":
+                outcome = outcome or "sprayed"
+            elif st.state == "failed":
+                outcome = outcome or f"failed:{st.reason}"
+        if outcome is not None:
+            self._finish(outcome)
+        self.last_output = out
+        return out, out.statuses, outcome
+
+    def result(self) -> RosResult:
+        return RosResult(
+            list(self._results),
+            np.asarray(self._traj, dtype=np.float64).reshape(-1, 2),
+            list(self._interventions),
+            self.ticks,
+            time.perf_counter() - self._t0,
+        )
