@@ -131,6 +131,21 @@ def test_run_refuses_a_start_on_a_stone(tmp_path, capsys):
     one_line_error(capsys, "--start", "stone")
 
 
+def test_run_needs_exactly_one_robot_and_keeps_the_ros_routers_port_free(tmp_path, capsys):
+    key = tmp_path / "k.key"
+    assert main(["ground", "keygen", "--out", str(key)]) == 0
+    capsys.readouterr()
+    argv = ["run", "--db", str(tmp_path / "q.db"), "--key", str(key)]
+    assert main(argv) == 2
+    one_line_error(capsys, "--sim", "--ros")
+    assert main([*argv, "--sim", "--ros"]) == 2
+    one_line_error(capsys, "not both")
+    # The ground link's default listener (7447) is rmw_zenohd's port: refused before opening.
+    assert main([*argv, "--ros"]) == 2
+    one_line_error(capsys, "port 7447", "--listen")
+    assert not (tmp_path / "q.db").exists()  # no work started
+
+
 def test_demo_status_says_whether_the_job_was_done_safely():
     ok = {"plant_contacts": 0, "person_contacts_while_moving": 0, "gave_up": False}
     assert demo_status(ok) == 0

@@ -73,3 +73,59 @@ def test_a_goal_is_sprayed_on_a_ros_robot_reached_only_through_rmw_zenoh():
         robot.stop()
         onboard_session.close()
         robot_session.close()
+
+
+def test_the_onboard_service_drives_a_ros_robot_with_goals_from_the_ground_station(tmp_path):
+    """The commands a user runs: ``sim ros-robot`` (the robot, its router's port), ``run --ros``
+    (the onboard service, ground link on another port), ``ground send`` and ``ground watch``."""
+    import json
+    import signal
+    import subprocess
+    import sys
+
+    cli = [sys.executable, "-m", "ugv_stack.cli"]
+    key = tmp_path / "ugv1.key"
+    subprocess.run([*cli, "ground", "keygen", "--out", str(key)], check=True, timeout=30)
+    ros, link = free_port(), free_port()
+    robot = subprocess.Popen(
+        [*cli, "sim", "ros-robot", "--listen", f"tcp/127.0.0.1:{ros}"],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    service = None
+    try:
+        assert json.loads(robot.stdout.readline())["event"] == "ready"
+        service = subprocess.Popen(
+            [*cli, "run", "--ros", "--ros-connect", f"tcp/127.0.0.1:{ros}",
+             "--listen", f"tcp/127.0.0.1:{link}", "--db", str(tmp_path / "q.db"),
+             "--key", str(key), "--out", str(tmp_path / "out")],
+            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        )  # fmt: skip
+        assert json.loads(service.stdout.readline())["event"] == "ready"
+        sent = subprocess.run(
+            [*cli, "ground", "send", "--robot", "ugv1", "--connect", f"tcp/127.0.0.1:{link}",
+             "--key", str(key), "--x", "2.1", "--y", "2.0", "--crop-id", "R1-P3"],
+            capture_output=True, text=True, timeout=30,
+        )  # fmt: skip
+        assert sent.returncode == 0 and "accepted" in sent.stdout, sent.stdout + sent.stderr
+        deadline, state = time.monotonic() + 40.0, ""
+        while time.monotonic() < deadline and "sprayed" not in state:
+            time.sleep(1.0)
+            state = subprocess.run(
+                [*cli, "ground", "watch", "--robot", "ugv1", "--once",
+                 "--connect", f"tcp/127.0.0.1:{link}"],
+                capture_output=True, text=True, timeout=30,
+            ).stdout  # fmt: skip
+        assert "sprayed" in state, state
+    finally:
+        for p in (service, robot):
+            if p is not None and p.poll() is None:
+                p.send_signal(signal.SIGINT)
+        outs = [p.communicate(timeout=30) for p in (service, robot) if p is not None]
+    stopped = json.loads(outs[0][0].strip().splitlines()[-1])
+    assert service.returncode == 0 and stopped["event"] == "stopped", outs[0][1][-2000:]
+    assert not stopped["ros"]["malformed"] and stopped["ros"]["received"]["/scan"] > 5
+    report = json.loads((tmp_path / "out" / "report.json").read_text())
+    assert report["robot"] == "ros" and report["sprayed"] == 1
+    final = json.loads(outs[1][0].strip().splitlines()[-1])  # where the robot really ended
+    assert math.hypot(final["pose"]["x"] - 2.1, final["pose"]["y"] - 2.0) < 0.2
+    assert final["commands"] >= stopped["ros"]["published"] and final["contacts"] == []

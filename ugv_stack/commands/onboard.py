@@ -5,10 +5,13 @@ service takes them one at a time (priority, then age), drives the robot with the
 writes every status change back to the queue, which the link publishes. A goal that was active
 when the process died is resumed at start. A cancel from the ground station stops the goal.
 
-Robot bridges: ``--sim`` (the pybullet farm, software in the loop). The ROS 2 bridge (rmw_zenoh
-wire format to turtlebot3_node) is a later issue; without ``--sim`` the command says so.
-SIGINT / SIGTERM stop it cleanly; ``--out DIR`` then writes ``report.json`` and
-``trajectory.png`` of what the robot did.
+Robot bridges: ``--sim`` (the pybullet farm, software in the loop) or ``--ros`` (a ROS 2 Jazzy
+robot that runs rmw_zenoh_cpp, reached through its zenoh router with
+:mod:`ugv_stack.bridge.rmw_zenoh`: no ROS installation needed on this side). With ``--ros`` the
+loop runs in wall-clock time at 10 Hz, publishes a command every tick and a stop when it ends;
+``--start`` is the robot's field pose when the service starts (its odometry is anchored there).
+SIGINT / SIGTERM stop it cleanly; ``--out DIR`` then writes ``report.json`` (and, with ``--sim``,
+``trajectory.png``) of what the robot did.
 """
 
 from __future__ import annotations
@@ -43,6 +46,30 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--model", default=None, help="ONNX policy (default: the shipped td3_farm.onnx)")
     p.add_argument("--sim", action="store_true", help="drive the simulated robot (SIL)")
+    p.add_argument(
+        "--ros", action="store_true", help="drive a ROS 2 robot over rmw_zenoh (its zenoh router)"
+    )
+    g = p.add_argument_group("ROS 2 robot (--ros)")
+    g.add_argument(
+        "--ros-connect",
+        action="append",
+        default=None,
+        metavar="ENDPOINT",
+        help=f"the robot's zenoh router, repeatable (default {ROS_ROUTER})",
+    )
+    g.add_argument(
+        "--domain",
+        type=nonneg_int,
+        default=None,
+        help="ROS domain id (default: $ROS_DOMAIN_ID, else 0)",
+    )
+    g.add_argument("--namespace", default="", help="the robot's ROS namespace (default none)")
+    g.add_argument(
+        "--cmd-type",
+        choices=["stamped", "plain"],
+        default="stamped",
+        help="/cmd_vel as TwistStamped (Jazzy's turtlebot3 bringup, default) or Twist",
+    )
     p.add_argument("--seed", type=nonneg_int, default=0, help="simulation seed")
     p.add_argument("--sim-mode", choices=["static", "dynamic"], default="dynamic")
     p.add_argument("--start", default="1.1,2.0,0.0", help="start pose x,y,yaw [m, m, rad]")
@@ -58,6 +85,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=_run)
 
 
+ROS_ROUTER = "tcp/127.0.0.1:7447"  # rmw_zenohd's default listener on the robot
+CONTROL_PERIOD_S = 0.1  # the runtime's tick [s]
+
+
 def _parse_start(text: str) -> Pose2D:
     try:
         x, y, yaw = (float(v) for v in text.split(","))
@@ -68,11 +99,64 @@ def _parse_start(text: str) -> Pose2D:
     return Pose2D(x, y, yaw)
 
 
-def _run(a: argparse.Namespace) -> int:
-    if not a.sim:
+def _port(endpoint: str) -> str | None:
+    return endpoint.rsplit(":", 1)[-1] if ":" in endpoint else None
+
+
+def _ros_endpoints(a: argparse.Namespace) -> list[str]:
+    """The ROS router endpoints; refuses a ground-link listener on the router's port."""
+    ros = a.ros_connect or [ROS_ROUTER]
+    listen = a.listen if a.listen is not None else a._default_listen
+    clash = {_port(e) for e in ros} & {_port(e) for e in listen}
+    if clash and a.config is None:
+        port = clash.pop()
         raise UserError(
-            "no robot bridge: the ROS 2 (rmw_zenoh) bridge is not built yet; use --sim to drive "
-            "the simulated robot"
+            f"the ground link would listen on port {port}, the ROS router's (--ros-connect); "
+            f"give it another, e.g. --listen tcp/0.0.0.0:7448"
+        )
+    return ros
+
+
+def _open_ros(a: argparse.Namespace):
+    """(zenoh session, bridge) to the ROS 2 robot."""
+    import os
+
+    from ugv_stack.bridge.rmw_zenoh import CMD_TOPIC, ROBOT_TOPICS, RmwZenohBridge, TopicSpec
+    from ugv_stack.bridge.zenoh_session import make_config, open_session
+
+    domain = a.domain
+    if domain is None:
+        env = os.environ.get("ROS_DOMAIN_ID", "0") or "0"
+        if not env.isdigit():
+            raise UserError(f"ROS_DOMAIN_ID: expected a number, got {env!r}")
+        domain = int(env)
+    ns = a.namespace.strip("/")
+    cmd_type = CMD_TOPIC.msgtype if a.cmd_type == "stamped" else "geometry_msgs/msg/Twist"
+
+    def topic(name: str) -> str:
+        return f"/{ns}{name}" if ns else name
+
+    topics = tuple(TopicSpec(topic(t.name), t.msgtype, t.qos) for t in ROBOT_TOPICS)
+    session = open_session(make_config(mode="client", connect=_ros_endpoints(a), listen=[]))
+    try:
+        bridge = RmwZenohBridge(
+            session,
+            domain=domain,
+            namespace=f"/{ns}" if ns else "",
+            topics=topics,
+            cmd=TopicSpec(topic("/cmd_vel"), cmd_type),
+        )
+    except BaseException:
+        session.close()
+        raise
+    return session, bridge
+
+
+def _run(a: argparse.Namespace) -> int:
+    if a.sim == a.ros:
+        raise UserError(
+            "choose the robot: --sim (the simulated robot) or --ros (a ROS 2 robot over "
+            "rmw_zenoh)" + ("" if not a.sim else "; not both")
         )
     from ugv_stack.bridge.zenoh_session import config_from_args
     from ugv_stack.commands.onboard_link import open_onboard_link
@@ -95,24 +179,38 @@ def _run(a: argparse.Namespace) -> int:
     if a.out:  # now, not at shutdown: an unwritable folder must not cost the mission's report
         Path(a.out).mkdir(parents=True, exist_ok=True)
     policy = OnnxPolicy(a.model or DEFAULT_MODEL)
-    from sim.sil import SilSession
+    if a.ros:
+        _ros_endpoints(a)  # before anything opens: a port clash is a one-line error
 
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
-    session = SilSession(
-        fm, policy, start=start, seed=a.seed, mode=a.sim_mode, supervisor=not a.no_supervisor
-    )
+    ros_session = bridge = None
+    if a.ros:
+        from ugv_stack.bridge.ros_robot import RosSession
+
+        ros_session, bridge = _open_ros(a)
+        session = RosSession(fm, policy, bridge, start=start, supervisor=not a.no_supervisor)
+    else:
+        from sim.sil import SilSession
+
+        session = SilSession(
+            fm, policy, start=start, seed=a.seed, mode=a.sim_mode, supervisor=not a.no_supervisor
+        )
     telemetry = {"pose": None, "speed": 0.0, "goal": None, "safety": "idle"}
-    handle = open_onboard_link(
-        robot=a.robot,
-        field=fm,
-        db=a.db,
-        key=a.key or default_key_path(a.robot),
-        conf=config_from_args(a),
-        preempt=a.preempt,
-        telemetry_source=lambda: dict(telemetry),
-    )
+    try:
+        handle = open_onboard_link(
+            robot=a.robot,
+            field=fm,
+            db=a.db,
+            key=a.key or default_key_path(a.robot),
+            conf=config_from_args(a),
+            preempt=a.preempt,
+            telemetry_source=lambda: dict(telemetry),
+        )
+    except BaseException:
+        _close_robot(session, bridge, ros_session)
+        raise
     queue = handle.queue
     print(
         json.dumps({"event": "ready", "robot": a.robot, "base": handle.link.keys.base}), flush=True
@@ -137,27 +235,36 @@ def _run(a: argparse.Namespace) -> int:
             for st in statuses:
                 if st.state != "active":
                     queue.set_state(st.goal_id, st.state, st.reason)
-            truth = session.last_truth
             p = out.pose
             telemetry.update(
                 pose=None
                 if p is None
                 else {"x": round(p.x, 3), "y": round(p.y, 3), "yaw": round(p.yaw, 3)},
-                speed=round(float(truth["twist"][0]), 3),
                 goal=None if session.goal is None else session.goal.goal_id,
                 safety="off" if out.decision is None else out.decision.rule,
-                sim_time_s=round(truth["time"], 1),
             )
+            if a.ros:
+                st = session.runtime.last_state
+                telemetry["speed"] = None if st is None else round(st.v, 3)
+            else:
+                truth = session.last_truth
+                telemetry["speed"] = round(float(truth["twist"][0]), 3)
+                telemetry["sim_time_s"] = round(truth["time"], 1)
             idle = session.goal is None
-            if a.realtime or idle:
-                stop.wait(max(0.0, 0.1 - (time.perf_counter() - t_tick)))
+            if a.ros or a.realtime or idle:
+                stop.wait(max(0.0, CONTROL_PERIOD_S - (time.perf_counter() - t_tick)))
     finally:
         counters = handle.link.counters()
         res = session.result()
         points = list(session.goal_points)
-        session.close()
+        extra = {}
+        if bridge is not None:
+            extra["ros"] = _ros_counters(bridge)
+        _close_robot(session, bridge, ros_session)
         handle.close()
-        if a.out:
+        if a.out and a.ros:
+            write_ros_report(Path(a.out), fm, res, extra["ros"], supervisor=not a.no_supervisor)
+        elif a.out:
             write_report(
                 Path(a.out),
                 fm,
@@ -168,11 +275,74 @@ def _run(a: argparse.Namespace) -> int:
                 goals=points,
             )
         print(
-            json.dumps({"event": "stopped", "goals": len(res.goals), **counters}, default=str),
+            json.dumps(
+                {"event": "stopped", "goals": len(res.goals), **counters, **extra}, default=str
+            ),
             flush=True,
         )
         sys.stdout.flush()
     return 0
+
+
+def _ros_counters(bridge) -> dict:
+    c = bridge.counters
+    return {
+        "received": dict(c.received),
+        "malformed": dict(c.malformed),
+        "lost": dict(c.lost),
+        "dropped": c.dropped,
+        "published": c.published,
+    }
+
+
+def _close_robot(session, bridge, ros_session) -> None:
+    """Stop the robot and let go of it: on ROS, a few stop commands first (a base holds the
+    last /cmd_vel it got), then the bridge and its zenoh session."""
+    if bridge is None:
+        session.close()
+        return
+    from ugv_stack.messages import Twist
+
+    try:
+        for _ in range(3):
+            bridge.send(Twist(0.0, 0.0, time.time()))
+    finally:
+        bridge.close()
+        ros_session.close()
+
+
+def write_ros_report(out_dir: Path, fm, res, ros: dict, *, supervisor: bool) -> dict:
+    """``report.json`` of a ROS session: per goal and overall, from the robot's own estimates
+    (no ground truth: no contact or true-distance figures)."""
+    out_dir.mkdir(parents=True, exist_ok=True)
+    rules: dict[str, int] = {}
+    for e in res.interventions:
+        rules[e["rule"]] = rules.get(e["rule"], 0) + 1
+    report = {
+        "field": fm.name,
+        "robot": "ros",
+        "supervisor": supervisor,
+        "goals": [
+            {
+                "goal_id": g.goal_id,
+                "crop_id": g.crop_id,
+                "outcome": g.outcome,
+                "time_s": round(g.time_s, 1),
+                "path_m": round(g.path_m, 2),
+                "final_error_m": None if math.isnan(g.final_error_m) else round(g.final_error_m, 3),
+            }
+            for g in res.goals
+        ],
+        "sprayed": sum(g.outcome == "sprayed" for g in res.goals),
+        "safety_interventions": len(res.interventions),
+        "interventions_by_rule": rules,
+        "estimated_path": [[round(x, 3), round(y, 3)] for x, y in res.trajectory[::10]],
+        "ticks": res.ticks,
+        "wall_s": round(res.wall_s, 1),
+        "ros": ros,
+    }
+    (out_dir / "report.json").write_text(json.dumps(report, indent=2) + "\n")
+    return report
 
 
 def _start_goal(session, queue, goal) -> None:

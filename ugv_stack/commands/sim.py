@@ -1,6 +1,8 @@
-"""``ugv-stack sim episode``: run one simulator episode and draw it.
+"""``ugv-stack sim episode``: run one simulator episode and draw it; ``ugv-stack sim ros-robot``:
+the simulated TurtleBot3 as a ROS 2 robot on rmw_zenoh (for ``ugv-stack run --ros`` without a
+robot).
 
-Writes ``OUT/episode.png`` (top-down: field, people paths and tracks, trajectory, goal, contact
+``sim episode`` writes ``OUT/episode.png`` (top-down: field, people paths and tracks, trajectory, goal, contact
 markers), optionally ``OUT/episode.gif``, and prints a summary (``--json`` for JSON).
 Needs the ``sim`` extra (pybullet, gymnasium, matplotlib), imported inside the handler.
 """
@@ -30,6 +32,77 @@ def register(sub: argparse._SubParsersAction) -> None:
     e.add_argument("--gif", action="store_true", help="also write an animated episode.gif")
     e.add_argument("--json", action="store_true", help="print the summary as JSON")
     e.set_defaults(func=_episode)
+    r = ssub.add_parser(
+        "ros-robot",
+        help="the simulated TurtleBot3 as a ROS 2 robot on rmw_zenoh (for run --ros)",
+        description="Runs the pybullet robot in real time and speaks what a Jazzy TurtleBot3 "
+        "with rmw_zenoh_cpp speaks: /scan, /odom, /imu out, /cmd_vel in, over zenoh. Stop with "
+        "Ctrl-C; prints where the robot really ended.",
+    )
+    r.add_argument("--field", default=None, help="field YAML (default: the demo field)")
+    r.add_argument("--start", default="1.1,2.0,0.0", help="start pose x,y,yaw [m, m, rad]")
+    r.add_argument("--mode", choices=["static", "dynamic"], default="static")
+    r.add_argument("--seed", type=nonneg_int, default=0)
+    r.add_argument("--domain", type=nonneg_int, default=0, help="ROS domain id (default 0)")
+    r.add_argument("--cmd-type", choices=["stamped", "plain"], default="stamped")
+    r.add_argument(
+        "--listen",
+        action="append",
+        default=None,
+        metavar="ENDPOINT",
+        help="zenoh endpoint to listen on, as the robot's router does (default tcp/127.0.0.1:7447)",
+    )
+    r.set_defaults(func=_ros_robot)
+
+
+def _ros_robot(a: argparse.Namespace) -> int:
+    import signal
+    import threading
+
+    from ugv_stack.bridge.zenoh_session import make_config, open_session
+    from ugv_stack.commands.onboard import _parse_start
+    from ugv_stack.field import DEMO_FIELD, load_field
+
+    fm = load_field(a.field or DEMO_FIELD)
+    start = _parse_start(a.start)
+    if not fm.inside(start.x, start.y):
+        raise UserError(f"--start: ({start.x}, {start.y}) lies outside the field")
+    from sim.ros_robot import SimRosRobot
+
+    listen = a.listen or ["tcp/127.0.0.1:7447"]
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
+    session = open_session(make_config(mode="peer", listen=listen))
+    cmd = "geometry_msgs/msg/" + ("TwistStamped" if a.cmd_type == "stamped" else "Twist")
+    robot = SimRosRobot(
+        session, fm, start=start, seed=a.seed, mode=a.mode, domain=a.domain, cmd_type=cmd
+    )
+    robot.start()
+    print(json.dumps({"event": "ready", "listen": listen, "domain": a.domain}), flush=True)
+    try:
+        while not stop.wait(0.5):
+            if robot.error is not None:
+                raise UserError(f"the simulated robot stopped: {robot.error}")
+    finally:
+        truth = robot.truth()
+        robot.stop()
+        session.close()
+        p = truth["pose"]
+        print(
+            json.dumps(
+                {
+                    "event": "stopped",
+                    "pose": {"x": round(p.x, 3), "y": round(p.y, 3), "yaw": round(p.yaw, 3)},
+                    "sim_time_s": round(truth["time"], 1),
+                    "commands": robot.commands,
+                    "bad_commands": robot.bad_commands,
+                    "contacts": [c.kind for c in truth["contacts"]],
+                }
+            ),
+            flush=True,
+        )
+    return 0
 
 
 def _episode(a: argparse.Namespace) -> int:
