@@ -103,11 +103,11 @@ class SimRosRobot:
                 with self._lock:
                     msgs = self.robot.advance(BRIDGE_DT)
                     sim_t = self.robot.world.time
+                delay = t0 + sim_t - self.clock()  # published when their time has come,
+                if delay > 0:  # as a sensor's are: stamps never lie in the future
+                    self._stop.wait(delay)
                 for m in msgs:
                     self._publish(m, t0)
-                delay = t0 + sim_t - self.clock()
-                if delay > 0:
-                    self._stop.wait(delay)
         except BaseException as e:  # noqa: BLE001 - kept for the owner thread to see
             self.error = e
 

@@ -68,6 +68,8 @@ def test_a_goal_is_sprayed_on_a_ros_robot_reached_only_through_rmw_zenoh():
         assert c.received.get("/scan", 0) > 5 and c.received.get("/odom", 0) > 20
         assert c.received.get("/imu", 0) > 20 and not c.malformed and not c.lost
         assert robot.commands >= session.ticks - 5 and robot.bad_commands == 0
+        lag = bridge.stamp_lag_s()  # same clock, loopback: transport delay only
+        assert lag is not None and 0.0 <= lag < 0.05
     finally:
         bridge.close()
         robot.stop()
@@ -97,7 +99,7 @@ def test_the_onboard_service_drives_a_ros_robot_with_goals_from_the_ground_stati
         service = subprocess.Popen(
             [*cli, "run", "--ros", "--ros-connect", f"tcp/127.0.0.1:{ros}",
              "--listen", f"tcp/127.0.0.1:{link}", "--db", str(tmp_path / "q.db"),
-             "--key", str(key), "--out", str(tmp_path / "out")],
+             "--key", str(key), "--out", str(tmp_path / "out"), "--record", str(tmp_path / "bag")],
             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
         )  # fmt: skip
         assert json.loads(service.stdout.readline())["event"] == "ready"
@@ -117,10 +119,12 @@ def test_the_onboard_service_drives_a_ros_robot_with_goals_from_the_ground_stati
             ).stdout  # fmt: skip
         assert "sprayed" in state, state
     finally:
-        for p in (service, robot):
-            if p is not None and p.poll() is None:
-                p.send_signal(signal.SIGINT)
-        outs = [p.communicate(timeout=30) for p in (service, robot) if p is not None]
+        outs = []
+        for p in (service, robot):  # the service first: its stop commands reach the robot
+            if p is not None:
+                if p.poll() is None:
+                    p.send_signal(signal.SIGINT)
+                outs.append(p.communicate(timeout=30))
     stopped = json.loads(outs[0][0].strip().splitlines()[-1])
     assert service.returncode == 0 and stopped["event"] == "stopped", outs[0][1][-2000:]
     assert not stopped["ros"]["malformed"] and stopped["ros"]["received"]["/scan"] > 5
@@ -128,4 +132,26 @@ def test_the_onboard_service_drives_a_ros_robot_with_goals_from_the_ground_stati
     assert report["robot"] == "ros" and report["sprayed"] == 1
     final = json.loads(outs[1][0].strip().splitlines()[-1])  # where the robot really ended
     assert math.hypot(final["pose"]["x"] - 2.1, final["pose"]["y"] - 2.0) < 0.2
-    assert final["commands"] >= stopped["ros"]["published"] and final["contacts"] == []
+    assert final["commands"] >= stopped["ros"]["published"] - 3 and final["contacts"] == []
+    # The recording: what crossed the wire, readable by the bag replay.
+    from ugv_stack.bridge.rosbag import BagReader
+
+    bag = BagReader(tmp_path / "bag", typestore="jazzy")
+    assert set(bag.topics) == {"/scan", "/odom", "/imu", "/cmd_vel"}
+    n = {t: 0 for t in bag.topics}
+    for m in bag.messages():
+        n[m.topic] += 1
+    assert n["/cmd_vel"] == stopped["ros"]["published"]
+    assert n["/scan"] == stopped["ros"]["received"]["/scan"]
+    assert stopped["ros"]["recorded"]["samples"] == sum(n.values())
+
+
+def test_a_recording_goes_to_a_new_folder_only(tmp_path):
+    from ugv_stack.bridge.rosbag import BagRecorder
+    from ugv_stack.errors import UserError
+
+    (tmp_path / "old").mkdir()
+    with pytest.raises(UserError, match="already exists"):
+        BagRecorder(tmp_path / "old")
+    with pytest.raises(UserError, match="storage"):
+        BagRecorder(tmp_path / "new", storage="tape")

@@ -18,7 +18,9 @@ format from eclipse-zenoh directly, so the onboard process needs no ROS installa
 :mod:`ugv_stack.messages` (converted by :func:`ugv_stack.bridge.rosbag.convert`, the function the
 bag replay uses), and publishes the runtime's commands on /cmd_vel as TwistStamped (Jazzy's
 turtlebot3 bringup) or Twist. zenoh delivers samples on its own threads: the bridge keeps them in a
-bounded inbox that the control loop empties with :meth:`RmwZenohBridge.poll`. A sample that does
+bounded inbox that the control loop empties with :meth:`RmwZenohBridge.poll`; a ``tap`` (such as
+:class:`~ugv_stack.bridge.rosbag.BagRecorder`) sees every sample received and sent, as the CDR it
+was on the wire, from the control loop's thread. A sample that does
 not decode, or carries a malformed attachment, is counted and dropped, never raised; a gap in a
 publisher's sequence numbers is counted as lost messages. The facts come from
 ``../shared/reference/rmw_zenoh_wire.md``; no live rmw_zenoh node was available to check them.
@@ -65,6 +67,7 @@ ATTACHMENT_LEN = 8 + 8 + 1 + GID_LEN  # 33 bytes
 QOS_SENSOR_DATA = "2::,5:,:,:,,"
 QOS_DEFAULT_10 = "::,10:,:,:,,"
 INBOX_MAX = 512  # messages kept between two polls (the oldest are dropped beyond it)
+LAG_WINDOW = 64  # samples in the stamp-lag estimate
 
 
 @dataclass(frozen=True)
@@ -296,6 +299,7 @@ class RmwZenohBridge:
         cmd: TopicSpec = CMD_TOPIC,
         cmd_frame: str = "base_footprint",
         clock: Callable[[], float] = time.time,
+        tap: Callable[[str, str, int, bytes], None] | None = None,
     ) -> None:
         if cmd.msgtype not in ("geometry_msgs/msg/TwistStamped", "geometry_msgs/msg/Twist"):
             raise ValueError(f"/cmd_vel type {cmd.msgtype!r}: expected Twist or TwistStamped")
@@ -304,11 +308,14 @@ class RmwZenohBridge:
         self.clock = clock
         self.cmd = cmd
         self.cmd_frame = cmd_frame
+        self.tap = tap  # (topic, msgtype, receive time [ns], CDR) for every sample
         self.counters = BridgeCounters()
         self.codec = RosCodec()
         self._lock = threading.Lock()
-        self._inbox: deque[Scan | Odometry | Imu] = deque()
+        # (message, (topic, msgtype, receive time [ns], CDR)) in arrival order
+        self._inbox: deque[tuple[Scan | Odometry | Imu, tuple]] = deque()
         self._last_seq: dict[tuple[str, bytes], int] = {}
+        self._lags: deque[float] = deque(maxlen=LAG_WINDOW)  # receive time - stamp [s]
         self._gid = os.urandom(GID_LEN)
         self._seq = itertools.count(1)
         self._subs, self._tokens = [], []
@@ -340,7 +347,8 @@ class RmwZenohBridge:
                 seq = gid = None
                 if att is not None:
                     seq, _, gid = parse_attachment(att.to_bytes())
-                msg = self.codec.decode(spec.msgtype, raw, self.clock())
+                t_recv = self.clock()
+                msg = self.codec.decode(spec.msgtype, raw, t_recv)
             except Exception:  # noqa: BLE001 - any undecodable sample is counted, not raised
                 with self._lock:
                     c.malformed[spec.name] = c.malformed.get(spec.name, 0) + 1
@@ -352,19 +360,33 @@ class RmwZenohBridge:
                     if last is not None and seq > last + 1:
                         c.lost[spec.name] = c.lost.get(spec.name, 0) + seq - last - 1
                     self._last_seq[(spec.name, gid)] = seq
+                self._lags.append(t_recv - float(msg.header.stamp))
                 if len(self._inbox) >= INBOX_MAX:
                     self._inbox.popleft()
                     c.dropped += 1
-                self._inbox.append(msg)
+                self._inbox.append((msg, (spec.name, spec.msgtype, int(t_recv * 1e9), raw)))
 
         return on_sample
 
     def poll(self) -> list[Scan | Odometry | Imu]:
-        """The messages received since the last poll, in arrival order."""
+        """The messages received since the last poll, in arrival order (each also given to the
+        tap, on the caller's thread)."""
         with self._lock:
-            out = list(self._inbox)
+            items = list(self._inbox)
             self._inbox.clear()
-        return out
+        if self.tap is not None:
+            for _, raw in items:
+                self.tap(*raw)
+        return [m for m, _ in items]
+
+    def stamp_lag_s(self) -> float | None:
+        """Median of (receive time - header stamp) [s] over the last LAG_WINDOW samples: the
+        transport delay plus the offset between the robot's clock and this one (None before
+        16 samples). The watchdogs compare stamps with this clock: a lag of more than 0.3 s
+        makes odometry look stale and keeps the robot stopped."""
+        with self._lock:
+            lags = list(self._lags)
+        return float(np.median(lags)) if len(lags) >= 16 else None
 
     # -- sending ----------------------------------------------------------------------
     def send(self, cmd: Twist) -> None:
@@ -372,9 +394,11 @@ class RmwZenohBridge:
         if not cmd.is_finite():
             raise ValueError(f"refusing to publish a non-finite command: {cmd}")
         payload = self.codec.twist(cmd, self.cmd.msgtype, self.cmd_frame)
-        att = attachment(next(self._seq), int(self.clock() * 1e9), self._gid)
-        self._pub.put(payload, attachment=att)
+        t_ns = int(self.clock() * 1e9)
+        self._pub.put(payload, attachment=attachment(next(self._seq), t_ns, self._gid))
         self.counters.published += 1
+        if self.tap is not None:
+            self.tap(self.cmd.name, self.cmd.msgtype, t_ns, payload)
 
     def close(self) -> None:
         """Undeclare the subscriptions, the publisher and the graph tokens."""

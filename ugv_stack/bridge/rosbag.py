@@ -1,4 +1,5 @@
-"""Replay a rosbag2 recording (sqlite3 ``.db3`` or ``.mcap``) as :mod:`ugv_stack.messages`.
+"""Replay a rosbag2 recording (sqlite3 ``.db3`` or ``.mcap``) as :mod:`ugv_stack.messages`, and
+record one (:class:`BagRecorder`: what the robot sent and received, as the CDR it was on the wire).
 
 Uses the ``rosbags`` library (``AnyReader`` with a Humble or Jazzy typestore for bags that do not
 embed their message definitions). Converted types:
@@ -235,3 +236,44 @@ def read_bag(
 ) -> Iterator[BagMessage]:
     """Shorthand: ``BagReader(path, typestore).messages(topics)``."""
     return BagReader(path, typestore).messages(topics)
+
+
+class BagRecorder:
+    """Write CDR samples as they were on the wire into a new rosbag2 (ROS 2 Jazzy, bag version 9).
+
+    Call it as ``recorder(topic, msgtype, t_ns, raw)`` from one thread; ``storage`` is ``"mcap"``
+    or ``"sqlite3"``. ``path`` must not exist yet (rosbag2's rule). :meth:`close` finishes the
+    bag (its metadata.yaml); a bag left unclosed by a crash is not readable.
+    """
+
+    def __init__(self, path: str | Path, storage: str = "mcap") -> None:
+        from rosbags.rosbag2 import StoragePlugin, Writer
+
+        self.path = Path(path)
+        if self.path.exists():
+            raise UserError(f"{self.path}: already exists (a rosbag2 is written to a new folder)")
+        plugins = {"mcap": StoragePlugin.MCAP, "sqlite3": StoragePlugin.SQLITE3}
+        if storage not in plugins:
+            raise UserError(f"bag storage {storage!r}: expected one of {sorted(plugins)}")
+        self._store = _typestore("jazzy")
+        self._writer = Writer(self.path, version=9, storage_plugin=plugins[storage])
+        try:
+            self._writer.open()
+        except Exception as e:  # noqa: BLE001 - rosbags raises its own types for bad paths
+            raise UserError(f"{self.path}: cannot write a rosbag2 ({_detail(e)})") from None
+        self._conns: dict[str, Any] = {}
+        self.written = 0
+
+    def __call__(self, topic: str, msgtype: str, t_ns: int, raw: bytes) -> None:
+        conn = self._conns.get(topic)
+        if conn is None:
+            conn = self._conns[topic] = self._writer.add_connection(
+                topic, msgtype, typestore=self._store
+            )
+        self._writer.write(conn, int(t_ns), bytes(raw))
+        self.written += 1
+
+    def close(self) -> None:
+        if self._writer is not None:
+            self._writer.close()
+            self._writer = None

@@ -65,6 +65,12 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     g.add_argument("--namespace", default="", help="the robot's ROS namespace (default none)")
     g.add_argument(
+        "--record",
+        default=None,
+        metavar="BAG",
+        help="record what the robot sent and received into a new rosbag2 folder (MCAP)",
+    )
+    g.add_argument(
         "--cmd-type",
         choices=["stamped", "plain"],
         default="stamped",
@@ -86,6 +92,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 ROS_ROUTER = "tcp/127.0.0.1:7447"  # rmw_zenohd's default listener on the robot
+MAX_STAMP_LAG_S = 0.2  # a larger lag between the robot's stamps and this clock gets a warning
 CONTROL_PERIOD_S = 0.1  # the runtime's tick [s]
 
 
@@ -137,6 +144,11 @@ def _open_ros(a: argparse.Namespace):
         return f"/{ns}{name}" if ns else name
 
     topics = tuple(TopicSpec(topic(t.name), t.msgtype, t.qos) for t in ROBOT_TOPICS)
+    recorder = None
+    if a.record:
+        from ugv_stack.bridge.rosbag import BagRecorder
+
+        recorder = BagRecorder(a.record)
     session = open_session(make_config(mode="client", connect=_ros_endpoints(a), listen=[]))
     try:
         bridge = RmwZenohBridge(
@@ -145,10 +157,14 @@ def _open_ros(a: argparse.Namespace):
             namespace=f"/{ns}" if ns else "",
             topics=topics,
             cmd=TopicSpec(topic("/cmd_vel"), cmd_type),
+            tap=recorder,
         )
     except BaseException:
         session.close()
+        if recorder is not None:
+            recorder.close()
         raise
+    bridge.recorder = recorder
     return session, bridge
 
 
@@ -216,6 +232,7 @@ def _run(a: argparse.Namespace) -> int:
         json.dumps({"event": "ready", "robot": a.robot, "base": handle.link.keys.base}), flush=True
     )
     resumed = queue.active()
+    warned_lag = False
     try:
         if resumed is not None:
             print(json.dumps({"event": "resume", "goal_id": resumed.goal_id}), flush=True)
@@ -246,6 +263,16 @@ def _run(a: argparse.Namespace) -> int:
             if a.ros:
                 st = session.runtime.last_state
                 telemetry["speed"] = None if st is None else round(st.v, 3)
+                lag = bridge.stamp_lag_s()
+                if lag is not None and abs(lag) > MAX_STAMP_LAG_S and not warned_lag:
+                    warned_lag = True
+                    print(
+                        f"ugv-stack: warning: the robot's stamps arrive {lag:+.2f} s from this "
+                        "clock; sync the clocks (chrony) or run on the robot's computer: the "
+                        "watchdogs stop the robot when odometry looks older than 0.3 s",
+                        file=sys.stderr,
+                        flush=True,
+                    )
             else:
                 truth = session.last_truth
                 telemetry["speed"] = round(float(truth["twist"][0]), 3)
@@ -257,10 +284,17 @@ def _run(a: argparse.Namespace) -> int:
         counters = handle.link.counters()
         res = session.result()
         points = list(session.goal_points)
+        _close_robot(session, bridge, ros_session)  # on ROS: stop commands, then let go
         extra = {}
         if bridge is not None:
             extra["ros"] = _ros_counters(bridge)
-        _close_robot(session, bridge, ros_session)
+            lag = bridge.stamp_lag_s()
+            extra["ros"]["stamp_lag_s"] = None if lag is None else round(lag, 4)
+            if bridge.recorder is not None:
+                extra["ros"]["recorded"] = {
+                    "bag": str(a.record),
+                    "samples": bridge.recorder.written,
+                }
         handle.close()
         if a.out and a.ros:
             write_ros_report(Path(a.out), fm, res, extra["ros"], supervisor=not a.no_supervisor)
@@ -309,6 +343,9 @@ def _close_robot(session, bridge, ros_session) -> None:
     finally:
         bridge.close()
         ros_session.close()
+        bridge.poll()  # what arrived after the last tick: to the recording (if any) too
+        if bridge.recorder is not None:
+            bridge.recorder.close()
 
 
 def write_ros_report(out_dir: Path, fm, res, ros: dict, *, supervisor: bool) -> dict:
