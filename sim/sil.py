@@ -20,6 +20,7 @@ import numpy as np
 from ugv_stack.bridge.sim import SimRobot
 from ugv_stack.field import PERSON_RADIUS_M, FieldMap
 from ugv_stack.messages import Goal, GoalStatus, Pose2D
+from ugv_stack.mission import GoalSession, goal_outcome
 from ugv_stack.runtime import Runtime, RuntimeConfig, TickOutput
 
 CONTROL_DT = 0.1  # [s]
@@ -63,7 +64,7 @@ def _kind_outcome(kind: str) -> str:
     return {"plant": "crop_contact", "person": "person_contact"}.get(kind, "collision")
 
 
-class SilSession:
+class SilSession(GoalSession):
     """Robot + runtime, one control tick at a time, scored against ground truth."""
 
     def __init__(
@@ -96,14 +97,11 @@ class SilSession:
         self.interventions: list[dict] = []
         self.contacts: list[dict] = []
         self.results: list[GoalResult] = []
-        self.goal_points: list[tuple[float, float, str]] = []  # goals started (x, y, crop_id)
         self.stages: dict[str, list[float]] = {}
         self.min_moving = self.min_all = math.inf
         self.ticks = 0
         self._seen_contacts = 0
-        self._goal: Goal | None = None
-        self._goal_t0 = 0.0
-        self._goal_path = 0.0
+        self._init_goals()
         self._last = self.robot.truth()["pose"]
         self._cmd_v = 0.0
         self.last_output: TickOutput | None = None
@@ -113,25 +111,8 @@ class SilSession:
     def now(self) -> float:
         return self.robot.now
 
-    @property
-    def goal(self) -> Goal | None:
-        return self._goal
-
-    def set_goal(self, goal: Goal) -> list[GoalStatus]:
-        """Start ``goal``; returns the runtime's status changes (``active`` or ``failed``)."""
-        self._goal, self._goal_t0, self._goal_path = goal, self.robot.world.time, 0.0
-        self.goal_points.append((goal.x, goal.y, goal.crop_id))
-        statuses = self.runtime.set_goal(goal, self.now)
-        if statuses and statuses[-1].state == "failed":
-            self._finish(f"failed:{statuses[-1].reason}")
-        return statuses
-
-    def cancel(self) -> list[GoalStatus]:
-        if self._goal is None:
-            return []
-        st = self.runtime.cancel(self._goal.goal_id, self.now)
-        self._finish("cancelled")
-        return st
+    def goal_clock(self) -> float:
+        return self.robot.world.time
 
     def _finish(self, outcome: str) -> None:
         g = self._goal
@@ -148,8 +129,7 @@ class SilSession:
                 math.hypot(g.x - pose.x, g.y - pose.y),
             )
         )
-        self._goal = None
-        self.runtime.set_goal(None, self.now)
+        self._clear_goal()
 
     def step(
         self, stop_on_contact: bool = False
@@ -203,11 +183,7 @@ class SilSession:
             if stop_on_contact and outcome is None:
                 outcome = _kind_outcome(c.kind)
         self._seen_contacts = len(truth["contacts"])
-        for st in out.statuses:
-            if st.state == "sprayed":
-                outcome = outcome or "sprayed"
-            elif st.state == "failed":
-                outcome = outcome or f"failed:{st.reason}"
+        outcome = outcome or goal_outcome(out.statuses)
         if outcome is not None:
             self._finish(outcome)
         self.last_output, self.last_truth = out, truth

@@ -23,7 +23,8 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from ugv_stack.field import FieldMap
-from ugv_stack.messages import Goal, GoalStatus, Odometry, Pose2D
+from ugv_stack.messages import GoalStatus, Odometry, Pose2D
+from ugv_stack.mission import GoalSession, goal_outcome
 from ugv_stack.runtime import Runtime, RuntimeConfig, TickOutput
 
 
@@ -62,7 +63,7 @@ class RosResult:
     wall_s: float = 0.0
 
 
-class RosSession:
+class RosSession(GoalSession):
     """The runtime, a :class:`~ugv_stack.bridge.rmw_zenoh.RmwZenohBridge` and the goal in hand.
 
     ``clock`` gives wall time [s]; tests pass their own.
@@ -84,36 +85,20 @@ class RosSession:
         self.runtime = Runtime(policy, fm, cfg)
         self.anchored = False
         self.last_output: TickOutput | None = None
-        self._goal: Goal | None = None
-        self._goal_t0 = 0.0
-        self._goal_path = 0.0
+        self._init_goals()
         self._last_xy: tuple[float, float] | None = None
         self._traj: list[tuple[float, float]] = []
         self._interventions: list[dict] = []
         self._results: list[RosGoalResult] = []
-        self.goal_points: list[tuple[float, float, str]] = []
         self._t0 = time.perf_counter()
         self.ticks = 0
 
     @property
-    def goal(self) -> Goal | None:
-        return self._goal
+    def now(self) -> float:
+        return self.clock()
 
-    def set_goal(self, goal: Goal) -> list[GoalStatus]:
-        """Start ``goal``; returns the runtime's status changes (``active`` or ``failed``)."""
-        self._goal, self._goal_t0, self._goal_path = goal, self.clock(), 0.0
-        self.goal_points.append((goal.x, goal.y, goal.crop_id))
-        statuses = self.runtime.set_goal(goal, self.clock())
-        if statuses and statuses[-1].state == "failed":
-            self._finish(f"failed:{statuses[-1].reason}")
-        return statuses
-
-    def cancel(self) -> list[GoalStatus]:
-        if self._goal is None:
-            return []
-        st = self.runtime.cancel(self._goal.goal_id, self.clock())
-        self._finish("cancelled")
-        return st
+    def goal_clock(self) -> float:
+        return self.clock()
 
     def _finish(self, outcome: str) -> None:
         g = self._goal
@@ -127,8 +112,7 @@ class RosSession:
                 g.goal_id, g.crop_id, outcome, self.clock() - self._goal_t0, self._goal_path, err
             )
         )
-        self._goal = None
-        self.runtime.set_goal(None, self.clock())
+        self._clear_goal()
 
     def _anchor(self, m: Odometry) -> None:
         p = m.pose
@@ -159,12 +143,7 @@ class RosSession:
             self._interventions.append(
                 {"rule": e.rule, "reason": e.reason, "x": x, "y": y, "t": now}
             )
-        outcome = None
-        for st in out.statuses:
-            if st.state == "sprayed":
-                outcome = outcome or "sprayed"
-            elif st.state == "failed":
-                outcome = outcome or f"failed:{st.reason}"
+        outcome = goal_outcome(out.statuses)
         if outcome is not None:
             self._finish(outcome)
         self.last_output = out

@@ -352,27 +352,11 @@ def write_ros_report(out_dir: Path, fm, res, ros: dict, *, supervisor: bool) -> 
     """``report.json`` of a ROS session: per goal and overall, from the robot's own estimates
     (no ground truth: no contact or true-distance figures)."""
     out_dir.mkdir(parents=True, exist_ok=True)
-    rules: dict[str, int] = {}
-    for e in res.interventions:
-        rules[e["rule"]] = rules.get(e["rule"], 0) + 1
     report = {
         "field": fm.name,
         "robot": "ros",
         "supervisor": supervisor,
-        "goals": [
-            {
-                "goal_id": g.goal_id,
-                "crop_id": g.crop_id,
-                "outcome": g.outcome,
-                "time_s": round(g.time_s, 1),
-                "path_m": round(g.path_m, 2),
-                "final_error_m": None if math.isnan(g.final_error_m) else round(g.final_error_m, 3),
-            }
-            for g in res.goals
-        ],
-        "sprayed": sum(g.outcome == "sprayed" for g in res.goals),
-        "safety_interventions": len(res.interventions),
-        "interventions_by_rule": rules,
+        **_goals_and_interventions(res),
         "estimated_path": [[round(x, 3), round(y, 3)] for x, y in res.trajectory[::10]],
         "ticks": res.ticks,
         "wall_s": round(res.wall_s, 1),
@@ -388,13 +372,33 @@ def _start_goal(session, queue, goal) -> None:
             queue.set_state(st.goal_id, "failed", st.reason)
 
 
+def _goals_and_interventions(res) -> dict:
+    """Per-goal rows, sprayed count and interventions by rule, for either report."""
+    rules: dict[str, int] = {}
+    for e in res.interventions:
+        rules[e["rule"]] = rules.get(e["rule"], 0) + 1
+    return {
+        "goals": [
+            {
+                "goal_id": g.goal_id,
+                "crop_id": g.crop_id,
+                "outcome": g.outcome,
+                "time_s": round(g.time_s, 1),
+                "path_m": round(g.path_m, 2),
+                "final_error_m": None if math.isnan(g.final_error_m) else round(g.final_error_m, 3),
+            }
+            for g in res.goals
+        ],
+        "sprayed": sum(g.outcome == "sprayed" for g in res.goals),
+        "safety_interventions": len(res.interventions),
+        "interventions_by_rule": rules,
+    }
+
+
 def mission_report(fm, res, *, supervisor: bool, mode: str, seed: int) -> dict:
     """The demo / service report: per goal and overall safety figures."""
     plant = [c for c in res.contacts if c["kind"] == "plant"]
     person_moving = [c for c in res.contacts if c["kind"] == "person" and c["moving"]]
-    rules: dict[str, int] = {}
-    for e in res.interventions:
-        rules[e["rule"]] = rules.get(e["rule"], 0) + 1
 
     def m(v):
         return None if math.isinf(v) else round(v, 3)
@@ -404,20 +408,7 @@ def mission_report(fm, res, *, supervisor: bool, mode: str, seed: int) -> dict:
         "mode": mode,
         "seed": seed,
         "supervisor": supervisor,
-        "goals": [
-            {
-                "goal_id": g.goal_id,
-                "crop_id": g.crop_id,
-                "outcome": g.outcome,
-                "time_s": round(g.time_s, 1),
-                "path_m": round(g.path_m, 2),
-                "final_error_m": round(g.final_error_m, 3),
-            }
-            for g in res.goals
-        ],
-        "sprayed": sum(g.outcome == "sprayed" for g in res.goals),
-        "safety_interventions": len(res.interventions),
-        "interventions_by_rule": rules,
+        **_goals_and_interventions(res),
         "min_person_distance_moving_m": m(res.min_person_dist_moving_m),
         "min_person_distance_m": m(res.min_person_dist_m),
         "pose_error_m": _error_stats(res.pose_error_m),
