@@ -24,6 +24,8 @@ ONBOARD = [
     "ugv_stack.bridge.rosbag",
     "ugv_stack.bridge.rmw_zenoh",
     "ugv_stack.bridge.ros_robot",
+    "ugv_stack.bridge.replay",
+    "ugv_stack.commands.replay",
     "ugv_stack.commands.onboard",
     "ugv_stack.commands.onboard_link",
     "ugv_stack.commands.ground",

@@ -32,15 +32,20 @@ def test_map_from_odom_puts_the_odometry_pose_at_the_start():
     assert math.remainder(m.yaw + odom.yaw - START.yaw, 2 * math.pi) == pytest.approx(0.0)
 
 
-def test_a_goal_is_sprayed_on_a_ros_robot_reached_only_through_rmw_zenoh():
+def test_a_goal_is_sprayed_on_a_ros_robot_reached_only_through_rmw_zenoh(tmp_path):
+    """... and the session's recording replays tick for tick: the same commands again."""
     from sim.ros_robot import SimRosRobot
+    from ugv_stack.bridge.replay import replay_bag, summary
+    from ugv_stack.bridge.rosbag import BagRecorder
+    from ugv_stack.policy.heuristic import HeadingPolicy
 
     fm = load_field(DEMO_FIELD)
     port = free_port()
     robot_session = open_session(make_config(listen=[f"tcp/127.0.0.1:{port}"]))
     onboard_session = open_session(make_config(connect=[f"tcp/127.0.0.1:{port}"]))
     robot = SimRosRobot(robot_session, fm, start=START, mode="static").start()
-    bridge = RmwZenohBridge(onboard_session)
+    recorder = BagRecorder(tmp_path / "bag")
+    bridge = RmwZenohBridge(onboard_session, tap=recorder)
     try:
         session = RosSession(fm, OnnxPolicy(), bridge, start=START)
         goal = Goal("g-ros-1", 2.1, 2.0, crop_id="R1-P3")
@@ -70,11 +75,22 @@ def test_a_goal_is_sprayed_on_a_ros_robot_reached_only_through_rmw_zenoh():
         assert robot.commands >= session.ticks - 5 and robot.bad_commands == 0
         lag = bridge.stamp_lag_s()  # same clock, loopback: transport delay only
         assert lag is not None and 0.0 <= lag < 0.05
+        session.shutdown()
+        ticks = session.ticks
     finally:
         bridge.close()
         robot.stop()
         onboard_session.close()
         robot_session.close()
+        recorder.close()
+    rep = replay_bag(tmp_path / "bag", fm, OnnxPolicy())
+    out = summary(rep)
+    assert rep.ticks == ticks and out["identical"], out
+    assert ["g-ros-1", "sprayed", ""] in out["statuses"]
+    moving = sum(abs(v) > 0.01 for _, v, _ in rep.recorded)
+    assert moving > 20  # the replayed ticks include the drive, not only standstill
+    other = summary(replay_bag(tmp_path / "bag", fm, HeadingPolicy()))  # another planner
+    assert other["ticks"] == ticks and other["differing_ticks"] > 0 and other["finite"]
 
 
 def test_the_onboard_service_drives_a_ros_robot_with_goals_from_the_ground_station(tmp_path):
@@ -137,13 +153,33 @@ def test_the_onboard_service_drives_a_ros_robot_with_goals_from_the_ground_stati
     from ugv_stack.bridge.rosbag import BagReader
 
     bag = BagReader(tmp_path / "bag", typestore="jazzy")
-    assert set(bag.topics) == {"/scan", "/odom", "/imu", "/cmd_vel"}
+    assert set(bag.topics) == {"/scan", "/odom", "/imu", "/cmd_vel", "/ugv_stack/events"}
     n = {t: 0 for t in bag.topics}
     for m in bag.messages():
         n[m.topic] += 1
+    events = bag._open(
+        lambda r: [
+            json.loads(r.deserialize(raw, c.msgtype).data)["event"]
+            for c, _, raw in r.messages(
+                connections=[c for c in r.connections if c.msgtype.startswith("std_msgs")]
+            )
+        ]
+    )
+    # The anchor, the goal and its clearing after the spray, the shutdown.
+    assert sorted(events) == ["anchor", "goal", "goal", "shutdown"] and events[-1] == "shutdown"
+    n["/ugv_stack/events"] = len(events)
     assert n["/cmd_vel"] == stopped["ros"]["published"]
     assert n["/scan"] == stopped["ros"]["received"]["/scan"]
     assert stopped["ros"]["recorded"]["samples"] == sum(n.values())
+    # ... and it replays through the runtime tick for tick (the HIL regression check).
+    rep = subprocess.run(
+        [*cli, "replay", str(tmp_path / "bag"), "--json", "--expect-identical"],
+        capture_output=True, text=True, timeout=120,
+    )  # fmt: skip
+    assert rep.returncode == 0, rep.stdout + rep.stderr
+    summary = json.loads(rep.stdout)
+    assert summary["identical"] and summary["ticks"] == stopped["ros"]["published"] - 3
+    assert any(state == "sprayed" for _, state, _ in summary["statuses"])
 
 
 def test_a_recording_goes_to_a_new_folder_only(tmp_path):

@@ -26,6 +26,7 @@ COMMANDS = {
     "ground": "ugv_stack.commands.ground",
     "link": "ugv_stack.commands.onboard_link",
     "field": "ugv_stack.commands.field",
+    "replay": "ugv_stack.commands.replay",
 }
 # ``ugv-stack bench NAME``: name -> module with register(subparsers).
 BENCHES = {

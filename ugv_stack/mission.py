@@ -3,10 +3,13 @@
 A session subclasses :class:`GoalSession` and provides ``runtime`` (a
 :class:`~ugv_stack.runtime.Runtime`), ``now`` (the runtime's time [s]), ``goal_clock()`` (the
 time [s] goal durations are measured in) and ``_finish(outcome)`` (record the goal's result and
-clear it with :meth:`_clear_goal`).
+clear it with :meth:`_clear_goal`). Every change of the runtime's goal is also passed to
+:meth:`GoalSession._note` (a recording hook; nothing by default) with the time it used.
 """
 
 from __future__ import annotations
+
+from dataclasses import asdict
 
 from ugv_stack.messages import Goal, GoalStatus
 
@@ -41,7 +44,9 @@ class GoalSession:
         """Start ``goal``; returns the runtime's status changes (``active`` or ``failed``)."""
         self._goal, self._goal_t0, self._goal_path = goal, self.goal_clock(), 0.0
         self.goal_points.append((goal.x, goal.y, goal.crop_id))
-        statuses = self.runtime.set_goal(goal, self.now)
+        now = self.now
+        self._note({"event": "goal", "now": now, "goal": asdict(goal)})
+        statuses = self.runtime.set_goal(goal, now)
         if statuses and statuses[-1].state == "failed":
             self._finish(f"failed:{statuses[-1].reason}")
         return statuses
@@ -50,10 +55,17 @@ class GoalSession:
         """Cancel the current goal (none: nothing happens)."""
         if self._goal is None:
             return []
-        st = self.runtime.cancel(self._goal.goal_id, self.now)
+        now = self.now
+        self._note({"event": "cancel", "now": now, "goal_id": self._goal.goal_id})
+        st = self.runtime.cancel(self._goal.goal_id, now)
         self._finish("cancelled")
         return st
 
     def _clear_goal(self) -> None:
         self._goal = None
-        self.runtime.set_goal(None, self.now)
+        now = self.now
+        self._note({"event": "goal", "now": now, "goal": None})
+        self.runtime.set_goal(None, now)
+
+    def _note(self, event: dict) -> None:
+        """A change of the runtime's goal, for a recording (nothing here)."""

@@ -20,7 +20,10 @@ bag replay uses), and publishes the runtime's commands on /cmd_vel as TwistStamp
 turtlebot3 bringup) or Twist. zenoh delivers samples on its own threads: the bridge keeps them in a
 bounded inbox that the control loop empties with :meth:`RmwZenohBridge.poll`; a ``tap`` (such as
 :class:`~ugv_stack.bridge.rosbag.BagRecorder`) sees every sample received and sent, as the CDR it
-was on the wire, from the control loop's thread. A sample that does
+was on the wire, from the control loop's thread, in the loop's order: a received sample at the
+time the loop took it (one nanosecond apart within a poll), a command when it was sent, and the
+session's own events (:meth:`RmwZenohBridge.note`). That order is what makes a recording
+replayable tick for tick (:mod:`ugv_stack.bridge.replay`). A sample that does
 not decode, or carries a malformed attachment, is counted and dropped, never raised; a gap in a
 publisher's sequence numbers is counted as lost messages. The facts come from
 ``../shared/reference/rmw_zenoh_wire.md``; no live rmw_zenoh node was available to check them.
@@ -67,6 +70,7 @@ ATTACHMENT_LEN = 8 + 8 + 1 + GID_LEN  # 33 bytes
 QOS_SENSOR_DATA = "2::,5:,:,:,,"
 QOS_DEFAULT_10 = "::,10:,:,:,,"
 INBOX_MAX = 512  # messages kept between two polls (the oldest are dropped beyond it)
+EVENT_TOPIC = "/ugv_stack/events"  # the session's events in a recording (std_msgs/String, JSON)
 LAG_WINDOW = 64  # samples in the stamp-lag estimate
 
 
@@ -308,7 +312,8 @@ class RmwZenohBridge:
         self.clock = clock
         self.cmd = cmd
         self.cmd_frame = cmd_frame
-        self.tap = tap  # (topic, msgtype, receive time [ns], CDR) for every sample
+        self.tap = tap  # (topic, msgtype, time [ns], CDR) for every sample, in the loop's order
+        self._tap_last = 0
         self.counters = BridgeCounters()
         self.codec = RosCodec()
         self._lock = threading.Lock()
@@ -375,9 +380,22 @@ class RmwZenohBridge:
             items = list(self._inbox)
             self._inbox.clear()
         if self.tap is not None:
-            for _, raw in items:
-                self.tap(*raw)
+            for _, (topic, msgtype, _, raw) in items:
+                self.tap(topic, msgtype, self._tap_ns(), raw)
         return [m for m, _ in items]
+
+    def _tap_ns(self) -> int:
+        """Now [ns] for the tap, strictly after the last one (the recording's order)."""
+        t = max(int(self.clock() * 1e9), self._tap_last + 1)
+        self._tap_last = t
+        return t
+
+    def note(self, text: str, topic: str = EVENT_TOPIC) -> None:
+        """Give the tap an event of the session (a JSON line as std_msgs/String); not sent."""
+        if self.tap is not None:
+            msg = self.codec.T["std_msgs/msg/String"](text)
+            raw = bytes(self.codec.store.serialize_cdr(msg, "std_msgs/msg/String"))
+            self.tap(topic, "std_msgs/msg/String", self._tap_ns(), raw)
 
     def stamp_lag_s(self) -> float | None:
         """Median of (receive time - header stamp) [s] over the last LAG_WINDOW samples: the
@@ -398,7 +416,7 @@ class RmwZenohBridge:
         self._pub.put(payload, attachment=attachment(next(self._seq), t_ns, self._gid))
         self.counters.published += 1
         if self.tap is not None:
-            self.tap(self.cmd.name, self.cmd.msgtype, t_ns, payload)
+            self.tap(self.cmd.name, self.cmd.msgtype, self._tap_ns(), payload)
 
     def close(self) -> None:
         """Undeclare the subscriptions, the publisher and the graph tokens."""

@@ -15,6 +15,7 @@ keeps it right.
 
 from __future__ import annotations
 
+import json
 import math
 import time
 from collections.abc import Callable
@@ -117,8 +118,17 @@ class RosSession(GoalSession):
     def _anchor(self, m: Odometry) -> None:
         p = m.pose
         if all(math.isfinite(float(v)) for v in (p.x, p.y, p.yaw)):
-            self.runtime.map_from_odom = map_from_odom(self.start, p)
+            mo = self.runtime.map_from_odom = map_from_odom(self.start, p)
             self.anchored = True
+            self._note({"event": "anchor", "map_from_odom": [mo.x, mo.y, mo.yaw]})
+
+    def _note(self, event: dict) -> None:
+        """Session events into the bridge's recording (if it has one)."""
+        self.bridge.note(json.dumps(event))
+
+    def shutdown(self) -> None:
+        """Mark the end of the ticks in the recording: commands after it are stop commands."""
+        self._note({"event": "shutdown", "now": self.now})
 
     def step(self) -> tuple[TickOutput, list[GoalStatus], str | None]:
         """One control tick: messages in, runtime, command out. Returns the runtime's output,

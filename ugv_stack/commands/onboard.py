@@ -338,6 +338,7 @@ def _close_robot(session, bridge, ros_session) -> None:
     from ugv_stack.messages import Twist
 
     try:
+        session.shutdown()
         for _ in range(3):
             bridge.send(Twist(0.0, 0.0, time.time()))
     finally:

@@ -1,0 +1,149 @@
+"""Replay a session recorded by ``ugv-stack run --ros --record BAG`` through the runtime, tick for tick.
+
+The recording (:class:`~ugv_stack.bridge.rosbag.BagRecorder` behind the rmw_zenoh bridge's tap)
+holds, in the control loop's order: the samples each tick took in (CDR as received), the command
+each tick sent (TwistStamped, stamped with the tick's time), and the session's events on
+``/ugv_stack/events`` (the ``map -> odom`` anchor, every change of goal with the time used, the
+shutdown). :func:`replay_bag` feeds the same messages to a fresh runtime in the same grouping and
+ticks it at the recorded times, so the same code and model must give the same commands: a
+recording from the robot becomes a regression test (hardware-in-the-loop replay). A different
+model or configuration gives the commands it would have sent, next to the recorded ones.
+
+Exact only for TwistStamped commands (a plain Twist carries no tick time: the send time is used,
+a few milliseconds late), and as long as no tick overran the supervisor's loop budget on either
+side (its watchdog reads the measured loop time).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from ugv_stack.bridge.rmw_zenoh import EVENT_TOPIC, RosCodec
+from ugv_stack.errors import UserError
+from ugv_stack.field import FieldMap
+from ugv_stack.messages import Goal, Pose2D
+from ugv_stack.runtime import Runtime, RuntimeConfig
+
+CMD_TYPES = ("geometry_msgs/msg/TwistStamped", "geometry_msgs/msg/Twist")
+SENSOR_TYPES = ("sensor_msgs/msg/LaserScan", "nav_msgs/msg/Odometry", "sensor_msgs/msg/Imu")
+
+
+@dataclass
+class ReplayResult:
+    """Recorded and replayed command of every tick, and how far apart they are."""
+
+    ticks: int = 0
+    recorded: list[tuple[float, float, float]] = field(default_factory=list)  # (t, v, w)
+    replayed: list[tuple[float, float, float]] = field(default_factory=list)
+    statuses: list[tuple[str, str, str]] = field(default_factory=list)  # (goal_id, state, reason)
+    skipped: int = 0  # samples that did not decode
+    max_dv: float = 0.0  # [m/s]
+    max_dw: float = 0.0  # [rad/s]
+    differing_ticks: int = 0  # |dv| or |dw| above 1e-9
+
+
+def replay_bag(
+    path: str | Path,
+    fm: FieldMap,
+    policy,
+    *,
+    config: RuntimeConfig | None = None,
+    cmd_topic: str | None = None,
+) -> ReplayResult:
+    """Run the recording at ``path`` through a new runtime (``policy``, ``fm``, ``config``)."""
+    from rosbags.highlevel import AnyReader
+
+    from ugv_stack.bridge.rosbag import _detail, _typestore
+
+    p = Path(path)
+    if not p.exists():
+        raise UserError(f"{p}: recording not found")
+    codec = RosCodec()
+    rt = Runtime(policy, fm, config or RuntimeConfig())
+    res = ReplayResult()
+    pending: list = []  # the samples of the tick in progress
+    done = False
+    try:
+        with AnyReader([p], default_typestore=_typestore("jazzy")) as reader:
+            cmds = [c for c in reader.connections if c.msgtype in CMD_TYPES]
+            if cmd_topic is not None:
+                cmds = [c for c in cmds if c.topic == cmd_topic]
+            if len(cmds) != 1:
+                raise UserError(
+                    f"{p}: expected one command topic, found "
+                    f"{sorted(c.topic for c in cmds) or 'none'} (give cmd_topic)"
+                )
+            cmd_conn = cmds[0]
+            if not any(c.topic == EVENT_TOPIC for c in reader.connections):
+                raise UserError(
+                    f"{p}: no {EVENT_TOPIC} topic: not a recording of `ugv-stack run --record`"
+                )
+            for conn, t_ns, raw in reader.messages():
+                if done:
+                    break
+                if conn.topic == EVENT_TOPIC:
+                    ev = json.loads(reader.deserialize(raw, conn.msgtype).data)
+                    done = _apply_event(rt, ev, res)
+                elif conn.id == cmd_conn.id:
+                    m = reader.deserialize(raw, conn.msgtype)
+                    tw = getattr(m, "twist", m)
+                    now = t_ns * 1e-9
+                    if hasattr(m, "header"):
+                        now = m.header.stamp.sec + m.header.stamp.nanosec * 1e-9
+                    for msg in pending:
+                        rt.handle(msg)
+                    pending.clear()
+                    out = rt.tick(now)
+                    res.ticks += 1
+                    res.recorded.append((now, float(tw.linear.x), float(tw.angular.z)))
+                    res.replayed.append((now, out.cmd.v, out.cmd.w))
+                    res.statuses += [(s.goal_id, s.state, s.reason or "") for s in out.statuses]
+                elif conn.msgtype in SENSOR_TYPES:
+                    try:
+                        pending.append(codec.decode(conn.msgtype, bytes(raw), t_ns * 1e-9))
+                    except Exception:  # noqa: BLE001 - counted as the live bridge counts it
+                        res.skipped += 1
+    except UserError:
+        raise
+    except Exception as e:  # noqa: BLE001 - rosbags raises several types for bad bags
+        raise UserError(f"{p}: not a readable recording ({_detail(e)})") from None
+    for (_, v0, w0), (_, v1, w1) in zip(res.recorded, res.replayed, strict=True):
+        dv, dw = abs(v1 - v0), abs(w1 - w0)
+        res.max_dv, res.max_dw = max(res.max_dv, dv), max(res.max_dw, dw)
+        res.differing_ticks += dv > 1e-9 or dw > 1e-9
+    return res
+
+
+def _apply_event(rt: Runtime, ev: dict, res: ReplayResult) -> bool:
+    """Apply one session event to ``rt``; True at the shutdown (what follows are stop commands)."""
+    kind = ev.get("event")
+    if kind == "anchor":
+        x, y, yaw = (float(v) for v in ev["map_from_odom"])
+        rt.map_from_odom = Pose2D(x, y, yaw)
+    elif kind == "goal":
+        g = ev.get("goal")
+        statuses = rt.set_goal(None if g is None else Goal(**g), float(ev["now"]))
+        res.statuses += [(s.goal_id, s.state, s.reason or "") for s in statuses]
+    elif kind == "cancel":
+        statuses = rt.cancel(str(ev["goal_id"]), float(ev["now"]))
+        res.statuses += [(s.goal_id, s.state, s.reason or "") for s in statuses]
+    elif kind == "shutdown":
+        return True
+    return False
+
+
+def summary(res: ReplayResult) -> dict:
+    """The figures of a replay, for ``--json`` and the tests."""
+    return {
+        "ticks": res.ticks,
+        "differing_ticks": res.differing_ticks,
+        "max_dv_mps": res.max_dv,
+        "max_dw_radps": res.max_dw,
+        "skipped_samples": res.skipped,
+        "statuses": [list(s) for s in res.statuses if s[1] != "active"],
+        "identical": res.differing_ticks == 0 and res.ticks > 0,
+        "finite": all(math.isfinite(v) and math.isfinite(w) for _, v, w in res.replayed),
+    }
