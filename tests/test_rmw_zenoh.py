@@ -287,3 +287,42 @@ def test_the_codec_round_trips_robot_messages_through_cdr():
     assert (i2.wz, i2.wz_variance) == pytest.approx((-0.4, 2e-5))
     with pytest.raises(TypeError):
         codec.encode(Twist(0.0, 0.0))
+
+
+def test_random_bytes_on_the_robot_topics_never_raise_and_are_counted(pair):
+    """Fuzz: whatever arrives on the exact keys (random bytes, truncated real samples, a bad
+    attachment) is counted as malformed and never reaches the control loop."""
+    robot, onboard = pair
+    bridge = RmwZenohBridge(onboard)
+    rng = np.random.default_rng(3)
+    good = {"/scan": _scan(1.0), "/odom": _odom(1.0, 0.0, 0.0), "/imu": _imu(1.0, 0.0)}
+    types = {
+        "/scan": "sensor_msgs/msg/LaserScan",
+        "/odom": "nav_msgs/msg/Odometry",
+        "/imu": "sensor_msgs/msg/Imu",
+    }
+    try:
+        key = topic_key(0, "/imu", types["/imu"])
+        assert wait_for(  # discovery: until a marker sample gets through
+            lambda: (
+                robot.put(key, good["/imu"], attachment=attachment(1, 0, GID))
+                or bridge.counters.received
+            ),
+            timeout_s=10.0,
+        )
+        bridge.poll()
+        sent = 0
+        for i in range(60):
+            topic = ("/scan", "/odom", "/imu")[i % 3]
+            k = topic_key(0, topic, types[topic])
+            if i % 2:
+                raw = rng.bytes(int(rng.integers(0, 200)))
+            else:
+                raw = good[topic][: int(rng.integers(0, len(good[topic]) - 1))]
+            robot.put(k, raw, attachment=attachment(i + 2, 0, GID))
+            sent += 1
+        assert wait_for(lambda: sum(bridge.counters.malformed.values()) >= sent - 3)
+        # Anything that did decode is a proper message; nothing raised into zenoh's threads.
+        assert all(isinstance(m, (Scan, Odometry, Imu)) for m in bridge.poll())
+    finally:
+        bridge.close()

@@ -65,6 +65,13 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     g.add_argument("--namespace", default="", help="the robot's ROS namespace (default none)")
     g.add_argument(
+        "--ros-config",
+        default=None,
+        metavar="FILE",
+        help="zenoh JSON5 config for the robot's session (TLS, access control); "
+        "--ros-connect endpoints override its own",
+    )
+    g.add_argument(
         "--record",
         default=None,
         metavar="BAG",
@@ -149,7 +156,11 @@ def _open_ros(a: argparse.Namespace):
         from ugv_stack.bridge.rosbag import BagRecorder
 
         recorder = BagRecorder(a.record)
-    session = open_session(make_config(mode="client", connect=_ros_endpoints(a), listen=[]))
+    if a.ros_config is not None:
+        conf = make_config(config_file=a.ros_config, connect=a.ros_connect or ())
+    else:
+        conf = make_config(mode="client", connect=_ros_endpoints(a), listen=[])
+    session = open_session(conf)
     try:
         bridge = RmwZenohBridge(
             session,
@@ -195,7 +206,7 @@ def _run(a: argparse.Namespace) -> int:
     if a.out:  # now, not at shutdown: an unwritable folder must not cost the mission's report
         Path(a.out).mkdir(parents=True, exist_ok=True)
     policy = OnnxPolicy(a.model or DEFAULT_MODEL)
-    if a.ros:
+    if a.ros and a.ros_config is None:
         _ros_endpoints(a)  # before anything opens: a port clash is a one-line error
 
     stop = threading.Event()
