@@ -70,6 +70,7 @@ class SimRosRobot:
         }
         self.cmd_type = cmd_type
         self.commands = 0  # /cmd_vel samples that decoded
+        self.last_command: tuple[float, float] | None = None  # (v, w) the robot drives with
         self.bad_commands = 0
         self._sub = session.declare_subscriber(
             topic_key(domain, CMD_TOPIC.name, cmd_type), self._on_cmd
@@ -85,8 +86,10 @@ class SimRosRobot:
         except Exception:  # noqa: BLE001 - a robot ignores a command it cannot read
             self.bad_commands += 1
             return
-        self.commands += 1
-        self.robot.send(Twist(cmd.v, cmd.w, cmd.stamp))
+        with self._lock:
+            self.commands += 1
+            self.last_command = (cmd.v, cmd.w)
+            self.robot.send(Twist(cmd.v, cmd.w, cmd.stamp))
 
     def _publish(self, m, offset: float) -> None:
         if isinstance(m, Odometry):
@@ -124,6 +127,8 @@ class SimRosRobot:
         self._stop.set()
         if self._thread is not None:
             self._thread.join(timeout=5.0)
+            if self._thread.is_alive():  # pybullet is still stepping: do not pull it away
+                raise RuntimeError("the simulated robot's thread did not stop within 5 s")
         self._sub.undeclare()
         for pub, _, _ in self._pubs.values():
             pub.undeclare()

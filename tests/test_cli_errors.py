@@ -144,6 +144,12 @@ def test_run_needs_exactly_one_robot_and_keeps_the_ros_routers_port_free(tmp_pat
     assert main([*argv, "--ros"]) == 2
     one_line_error(capsys, "port 7447", "--listen")
     assert not (tmp_path / "q.db").exists()  # no work started
+    assert main([*argv, "--sim", "--record", str(tmp_path / "bag")]) == 2
+    one_line_error(capsys, "--record", "only with --ros")
+    ros = [*argv, "--ros", "--listen", "tcp/127.0.0.1:7448"]
+    assert main([*ros, "--namespace", "farm/a*"]) == 2
+    one_line_error(capsys, "--namespace", "'a*'")
+    assert not (tmp_path / "bag").exists() and not (tmp_path / "q.db").exists()
 
 
 def test_demo_status_says_whether_the_job_was_done_safely():

@@ -30,7 +30,7 @@ from ugv_stack.bridge.rmw_zenoh import (
     topic_key,
 )
 from ugv_stack.bridge.zenoh_session import make_config, open_session
-from ugv_stack.messages import Imu, Odometry, Scan, Twist
+from ugv_stack.messages import Header, Imu, Odometry, Scan, Twist
 
 TS = get_typestore(Stores.ROS2_JAZZY)
 T = TS.types
@@ -173,29 +173,88 @@ def test_robot_topics_arrive_as_messages_in_ros_units(pair):
 def test_a_malformed_sample_is_counted_and_dropped_never_raised(pair):
     robot, onboard = pair
     bridge = RmwZenohBridge(onboard)
+    got: list = []
     try:
         key = topic_key(0, "/scan", "sensor_msgs/msg/LaserScan")
 
-        def sent_and_counted() -> bool:
+        def sent_and_counted() -> bool:  # decoding happens when the control loop polls
             robot.put(key, b"\x00\x01\x00\x00garbage", attachment=attachment(1, 0, GID))
+            got.extend(bridge.poll())
             return bridge.counters.malformed.get("/scan", 0) > 0
 
         assert wait_for(sent_and_counted, timeout_s=10.0)
         robot.put(key, _scan(1.0), attachment=b"short")  # a bad attachment: dropped too
         _put(robot, "/scan", "sensor_msgs/msg/LaserScan", _scan(2.0), 2)
-        assert wait_for(lambda: bridge.counters.received.get("/scan", 0) >= 1)
+
+        def good_scan() -> bool:
+            got.extend(bridge.poll())
+            return any(m.header.stamp == 2.0 for m in got)
+
+        assert wait_for(good_scan)
         assert bridge.counters.malformed["/scan"] >= 2
-        assert all(isinstance(m, Scan) and m.header.stamp == 2.0 for m in bridge.poll())
+        assert got and all(isinstance(m, Scan) and m.header.stamp == 2.0 for m in got)
         # A publisher with the wrong type hash is never delivered (its key differs).
         wrong = key.rsplit("/", 1)[0] + "/RIHS01_" + "0" * 64
         before = dict(bridge.counters.received), dict(bridge.counters.malformed)
         robot.put(wrong, _scan(3.0), attachment=attachment(3, 0, GID))
         _put(robot, "/imu", "sensor_msgs/msg/Imu", _imu(3.1, 0.0), 1)  # a marker sent after it
         assert wait_for(lambda: bridge.counters.received.get("/imu", 0) == 1)
+        assert [type(m) for m in bridge.poll()] == [Imu]
         assert bridge.counters.received.get("/scan") == before[0].get("/scan")
         assert bridge.counters.malformed == before[1]
     finally:
         bridge.close()
+
+
+def test_a_failing_recorder_is_switched_off_and_the_bridge_goes_on(pair):
+    """A tap that raises (a recorder on a full disk) must never take the control loop down:
+    it is switched off, counted, and samples and commands keep flowing."""
+    robot, onboard = pair
+    calls = []
+
+    def tap(topic, msgtype, t_ns, raw):
+        calls.append(topic)
+        if len(calls) > 2:
+            raise OSError(28, "No space left on device")
+
+    bridge = RmwZenohBridge(onboard, tap=tap)
+    try:
+        for _ in range(4):
+            bridge.send(Twist(0.0, 0.0, 1.0))
+            bridge.note('{"event": "x"}')
+        assert bridge.counters.published == 4 and bridge.counters.tap_errors == 1
+        assert bridge.tap is None and "No space left" in bridge.tap_error and len(calls) == 3
+        got: list = []
+
+        def odom_in() -> bool:
+            _put(robot, "/odom", "nav_msgs/msg/Odometry", _odom(5.0, 1.0, 0.0), 1)
+            got.extend(bridge.poll())
+            return bool(got)
+
+        assert wait_for(odom_in, timeout_s=10.0)
+        assert isinstance(got[0], Odometry)
+    finally:
+        bridge.close()
+
+
+def test_a_sample_without_a_header_stamp_gets_the_time_it_was_taken_in():
+    """Live and in a replay alike: a zero stamp becomes the poll's time (the one the recording
+    keeps), and it does not count in the stamp-lag estimate."""
+    from ugv_stack.bridge.rmw_zenoh import RosCodec, ros_time
+
+    codec = RosCodec()
+    raw = codec.imu(Imu(Header(0.0, "imu_link"), 0.1))
+    m = codec.decode("sensor_msgs/msg/Imu", raw, 123.456)
+    assert m.header.stamp == 123.456
+    for t in (1.7e9 + 0.1, 1765971234.567891, 42.0):  # a stamp that round-trips exactly
+        q = ros_time(t)
+        assert abs(q - t) < 1e-6
+        back = codec.decode(
+            "geometry_msgs/msg/TwistStamped",
+            codec.twist(Twist(0, 0, q), "geometry_msgs/msg/TwistStamped"),
+            0.0,
+        )
+        assert back.stamp == q
 
 
 @pytest.mark.parametrize("msgtype", ["geometry_msgs/msg/TwistStamped", "geometry_msgs/msg/Twist"])
@@ -237,7 +296,7 @@ def test_commands_reach_a_ros_subscriber_with_consecutive_sequence_numbers(pair,
 
 def test_the_node_and_its_topics_show_in_the_ros_graph(pair):
     robot, onboard = pair
-    bridge = RmwZenohBridge(onboard, node="sprayer", namespace="/farm")
+    bridge = RmwZenohBridge(onboard, node="sprayer", namespace="/farm/")
     try:
         keys: set[str] = set()
 
@@ -250,9 +309,17 @@ def test_the_node_and_its_topics_show_in_the_ros_graph(pair):
         assert wait_for(graph, timeout_s=10.0)
         zid = str(onboard.zid())
         assert f"@ros2_lv/0/{zid}/0/0/NN/%/%farm/sprayer" in keys
-        kinds = sorted(k.split("/")[5] for k in keys if k.split("/")[2] == zid)
-        assert kinds == ["MP", "MS", "MS", "MS", "NN"]
-        assert any("/%cmd_vel/geometry_msgs::msg::dds_::TwistStamped_/" in k for k in keys)
+        ours = sorted(k for k in keys if k.split("/")[2] == zid)
+        assert sorted(k.split("/")[5] for k in ours) == ["MP", "MS", "MS", "MS", "NN"]
+        # The namespace prefixes every topic, in the keys as in the tokens.
+        scan = TopicSpec("/farm/scan", "sensor_msgs/msg/LaserScan", QOS_SENSOR_DATA)
+        cmd = TopicSpec("/farm/cmd_vel", CMD_TOPIC.msgtype)
+        assert entity_token(0, zid, 0, 1, "MS", "/farm", "sprayer", scan) in ours
+        assert entity_token(0, zid, 0, 4, "MP", "/farm", "sprayer", cmd) in ours
+        assert bridge.cmd_key == topic_key(0, "/farm/cmd_vel", CMD_TOPIC.msgtype)
+        for bad in ("a*", "a#b", "a//b", "1robot"):
+            with pytest.raises(ValueError, match="namespace"):
+                RmwZenohBridge(onboard, namespace=bad)
     finally:
         bridge.close()
 
@@ -321,8 +388,23 @@ def test_random_bytes_on_the_robot_topics_never_raise_and_are_counted(pair):
                 raw = good[topic][: int(rng.integers(0, len(good[topic]) - 1))]
             robot.put(k, raw, attachment=attachment(i + 2, 0, GID))
             sent += 1
-        assert wait_for(lambda: sum(bridge.counters.malformed.values()) >= sent - 3)
-        # Anything that did decode is a proper message; nothing raised into zenoh's threads.
-        assert all(isinstance(m, (Scan, Odometry, Imu)) for m in bridge.poll())
+        decoded: list = []
+
+        def counted() -> bool:
+            decoded.extend(bridge.poll())
+            return sum(bridge.counters.malformed.values()) >= sent - 3
+
+        assert wait_for(counted)
+        # Anything that did decode is a proper message, and the runtime takes it without
+        # raising and commands something finite; nothing raised into zenoh's threads.
+        from ugv_stack.field import DEMO_FIELD, load_field
+        from ugv_stack.policy.onnx_runner import OnnxPolicy
+        from ugv_stack.runtime import Runtime
+
+        rt = Runtime(OnnxPolicy(), load_field(DEMO_FIELD))
+        for m in decoded:
+            assert isinstance(m, (Scan, Odometry, Imu))
+            rt.handle(m)
+            assert rt.tick(m.header.stamp).cmd.is_finite()
     finally:
         bridge.close()

@@ -24,12 +24,15 @@ START = Pose2D(1.1, 2.0, 0.0)  # the demo's start, in the lane between rows 1 an
 
 
 def test_map_from_odom_puts_the_odometry_pose_at_the_start():
-    odom = Pose2D(0.7, -0.3, 1.2)
-    m = map_from_odom(START, odom)
-    c, s = math.cos(m.yaw), math.sin(m.yaw)
-    assert m.x + c * odom.x - s * odom.y == pytest.approx(START.x)
-    assert m.y + s * odom.x + c * odom.y == pytest.approx(START.y)
-    assert math.remainder(m.yaw + odom.yaw - START.yaw, 2 * math.pi) == pytest.approx(0.0)
+    """Through the runtime's own composition (``Runtime._to_map``), not a copy of it."""
+    from ugv_stack.runtime import Runtime
+
+    rt = Runtime(OnnxPolicy(), load_field(DEMO_FIELD))
+    for odom in (Pose2D(0.0, 0.0, 0.0), Pose2D(0.7, -0.3, 1.2), Pose2D(-5.0, 2.0, -3.0)):
+        rt.map_from_odom = map_from_odom(START, odom)
+        p = rt._to_map(odom)
+        assert (p.x, p.y) == pytest.approx((START.x, START.y))
+        assert math.remainder(p.yaw - START.yaw, 2 * math.pi) == pytest.approx(0.0, abs=1e-12)
 
 
 def test_a_goal_is_sprayed_on_a_ros_robot_reached_only_through_rmw_zenoh(tmp_path):
@@ -105,13 +108,10 @@ def test_the_onboard_service_drives_a_ros_robot_with_goals_from_the_ground_stati
     key = tmp_path / "ugv1.key"
     subprocess.run([*cli, "ground", "keygen", "--out", str(key)], check=True, timeout=30)
     ros, link = free_port(), free_port()
-    robot = subprocess.Popen(
-        [*cli, "sim", "ros-robot", "--listen", f"tcp/127.0.0.1:{ros}"],
-        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-    )  # fmt: skip
-    service = None
+    robot = service = None
     try:
-        assert json.loads(robot.stdout.readline())["event"] == "ready"
+        # The service starts before the robot, and the goal arrives before the robot does: it
+        # waits in the queue until odometry comes (it must not fail "no_odometry").
         service = subprocess.Popen(
             [*cli, "run", "--ros", "--ros-connect", f"tcp/127.0.0.1:{ros}",
              "--listen", f"tcp/127.0.0.1:{link}", "--db", str(tmp_path / "q.db"),
@@ -125,6 +125,12 @@ def test_the_onboard_service_drives_a_ros_robot_with_goals_from_the_ground_stati
             capture_output=True, text=True, timeout=30,
         )  # fmt: skip
         assert sent.returncode == 0 and "accepted" in sent.stdout, sent.stdout + sent.stderr
+        time.sleep(1.0)  # a few ticks of the service with the goal queued and no robot
+        robot = subprocess.Popen(
+            [*cli, "sim", "ros-robot", "--listen", f"tcp/127.0.0.1:{ros}"],
+            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        )  # fmt: skip
+        assert json.loads(robot.stdout.readline())["event"] == "ready"
         deadline, state = time.monotonic() + 40.0, ""
         while time.monotonic() < deadline and "sprayed" not in state:
             time.sleep(1.0)
@@ -149,6 +155,7 @@ def test_the_onboard_service_drives_a_ros_robot_with_goals_from_the_ground_stati
     final = json.loads(outs[1][0].strip().splitlines()[-1])  # where the robot really ended
     assert math.hypot(final["pose"]["x"] - 2.1, final["pose"]["y"] - 2.0) < 0.2
     assert final["commands"] >= stopped["ros"]["published"] - 3 and final["contacts"] == []
+    assert final["last_command"] == [0.0, 0.0]  # the service's stop commands reached it
     # The recording: what crossed the wire, readable by the bag replay.
     from ugv_stack.bridge.rosbag import BagReader
 
@@ -166,7 +173,8 @@ def test_the_onboard_service_drives_a_ros_robot_with_goals_from_the_ground_stati
         ]
     )
     # The anchor, the goal and its clearing after the spray, the shutdown.
-    assert sorted(events) == ["anchor", "goal", "goal", "shutdown"] and events[-1] == "shutdown"
+    assert sorted(events) == ["anchor", "goal", "goal", "session", "shutdown"]
+    assert events[0] == "session" and events[-1] == "shutdown"
     n["/ugv_stack/events"] = len(events)
     assert n["/cmd_vel"] == stopped["ros"]["published"]
     assert n["/scan"] == stopped["ros"]["received"]["/scan"]

@@ -92,3 +92,34 @@ def test_robot_yields_before_a_walkway_while_a_person_is_near():
     assert yielded_outside
     assert not [c for c in s.contacts if c["moving"]]
     assert np.isfinite(s.min_all)
+
+
+def test_after_backing_up_and_turning_the_robot_creeps_past_a_row_end():
+    """Seen on the demo field after a spray (start 2.01, 1.98 facing 0.56 rad, next goal
+    R3-P5 round the west end of row y = 2.4): at the row end the shipped policy keeps turning
+    into the first plant, the supervisor keeps refusing, and backing up and turning to the path
+    changed nothing, recovery after recovery at the same spot, until the goal failed "blocked"
+    (2 of 3 seeds). Blocked again where the last recovery started, the robot now creeps along
+    the path after the turn, past the plant, shielded like every other command."""
+    from ugv_stack.field import DEMO_FIELD, load_field
+    from ugv_stack.policy.onnx_runner import OnnxPolicy
+
+    fm = load_field(DEMO_FIELD)
+    outcomes = {}
+    for creep in (0.08, 0.0):
+        cfg = RuntimeConfig(recovery_creep_mps=creep)
+        s = SilSession(fm, OnnxPolicy(), start=Pose2D(2.01, 1.98, 0.56), seed=0, mode="static",
+                       config=cfg)  # fmt: skip
+        s.set_goal(Goal("g", 2.7, 2.8, "R3-P5"))
+        crept, outcome = False, None
+        for _ in range(1200):
+            out, _, outcome = s.step()
+            rec = s.runtime.goal.recovery if s.runtime.goal is not None else None
+            crept |= rec is not None and rec[0] == "creep" and out.cmd.v > 0
+            if outcome:
+                break
+        assert not s.contacts
+        s.close()
+        outcomes[creep] = (outcome, crept)
+    assert outcomes[0.08] == ("sprayed", True)
+    assert outcomes[0.0] == ("failed:blocked", False)  # the old recovery, for comparison

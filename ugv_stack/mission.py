@@ -40,6 +40,10 @@ class GoalSession:
     def goal(self) -> Goal | None:
         return self._goal
 
+    def ready(self) -> bool:
+        """Whether a goal may start now (a robot whose state is not known yet: not)."""
+        return True
+
     def set_goal(self, goal: Goal) -> list[GoalStatus]:
         """Start ``goal``; returns the runtime's status changes (``active`` or ``failed``)."""
         self._goal, self._goal_t0, self._goal_path = goal, self.goal_clock(), 0.0

@@ -68,6 +68,9 @@ from ugv_stack.safety.types import ActionType, Decision, Event
 from ugv_stack.safety.walkways import Walkways
 
 BLOCKING_RULES = frozenset({"protective_field", "crop", "unknown_sector", "approach", "hold"})
+MAX_BEAMS = 8192  # a longer scan is malformed: no 2-D LiDAR here sends more, and its
+# cleaning alone would overrun the tick (200,000 beams took 0.13-0.20 s)
+RECOVERY_AGAIN_M = 0.3  # a recovery this close to the last one's start is "the same spot" [m]
 EVADE_KEEP_M = 0.05  # keep last tick's evasive command while within this of the best [m]
 # (v [m/s], w [rad/s]) tried when a person is predicted to walk into the standing robot.
 EVADE_CANDIDATES = np.array(
@@ -119,6 +122,8 @@ class RuntimeConfig:
     recovery_backup_s: float = 2.0  # recovery: back up this long ... [s]
     recovery_backup_mps: float = 0.06  # ... at this speed [m/s]
     recovery_turn_s: float = 3.0  # then turn in place towards the path, at most this long [s]
+    recovery_creep_s: float = 2.0  # blocked again at the same spot: then creep along the path
+    recovery_creep_mps: float = 0.08  # this long at this speed [s, m/s] (0: no creep phase)
     max_recoveries: int = 6  # per goal; then the goal fails "blocked"
     v_deadband_mps: float = 0.0  # policy speeds below this are a pure rotation [m/s]
     evade: bool = True  # step out of the way of a person predicted to walk into the robot
@@ -144,6 +149,8 @@ class GoalProgress:
     blocked_since: float | None = None
     recoveries: int = 0
     recovery: tuple[str, float] | None = None  # (phase, phase end time [s])
+    recovery_xy: tuple[float, float] | None = None  # where the last recovery started [m]
+    recovery_again: bool = False  # the current one started where the last one did
 
 
 @dataclass
@@ -246,8 +253,8 @@ class Runtime:
     def _handle_scan(self, msg: Scan) -> None:
         """Clean and reduce a scan; a malformed one raises ValueError/TypeError, changing nothing.
 
-        Malformed: a non-finite stamp or beam geometry, or ranges that are not a 1-D array of
-        real numbers. NaN or infinite *beams* are not malformed (REP-117): they are invalid or
+        Malformed: a non-finite stamp or beam geometry, ranges that are not a 1-D array of real
+        numbers, or more than MAX_BEAMS of them. NaN or infinite *beams* are not malformed (REP-117): they are invalid or
         free beams that :func:`clean_scan` handles (an all-NaN scan makes every sector unknown).
         """
         stamp = float(msg.header.stamp)
@@ -257,6 +264,8 @@ class Runtime:
         if msg.ranges is None or isinstance(msg.ranges, (str, bytes)):
             raise TypeError("scan ranges missing")
         ranges = np.asarray(msg.ranges)
+        if ranges.ndim == 1 and len(ranges) > MAX_BEAMS:
+            raise ValueError(f"scan of {len(ranges)} beams (more than {MAX_BEAMS})")
         if ranges.ndim != 1 or not (
             np.issubdtype(ranges.dtype, np.floating) or np.issubdtype(ranges.dtype, np.integer)
         ):
@@ -344,20 +353,33 @@ class Runtime:
         self, g: GoalProgress, pose: Pose2D, now: float
     ) -> tuple[float, float] | None:
         """Nav2-style recovery when obstacle rules keep the robot stopped: back up, then turn in
-        place towards the path 0.3 m ahead; the supervisor still shields both."""
+        place towards the path 0.3 m ahead. When the robot is blocked again where the last
+        recovery started (within RECOVERY_AGAIN_M), the policy's own command is what keeps
+        being refused (close to a plant the shipped policy may turn into it): after the turn it
+        then creeps along the path, steered at that point, before the policy drives again. The
+        supervisor shields every phase."""
         if g.recovery is None:
             return None
+        cfg = self.cfg
         phase, until = g.recovery
         if phase == "backup":
             if now < until:
-                return (-self.cfg.recovery_backup_mps, 0.0)
-            phase, until = "turn", now + self.cfg.recovery_turn_s
+                return (-cfg.recovery_backup_mps, 0.0)
+            phase, until = "turn", now + cfg.recovery_turn_s
             g.recovery = (phase, until)
         near, _ = lookahead_point(g.path, (pose.x, pose.y), 0.3, g.progress)
         _, ang = goal_in_robot_frame(pose, (float(near[0]), float(near[1])))
-        if now >= until or abs(ang) < 0.15:
-            g.recovery = None
-            return None
+        if phase == "turn" and (now >= until or abs(ang) < 0.15):
+            if not (g.recovery_again and cfg.recovery_creep_mps > 0.0 and abs(ang) < 0.15):
+                g.recovery = None
+                return None
+            phase, until = "creep", now + cfg.recovery_creep_s
+            g.recovery = (phase, until)
+        if phase == "creep":
+            if now >= until or abs(ang) > 0.6:  # done, or the path turned away: policy again
+                g.recovery = None
+                return None
+            return (cfg.recovery_creep_mps, max(-1.0, min(1.0, 2.0 * ang)))
         return (0.0, max(-1.2, min(1.2, 2.0 * ang)))
 
     def goal_path(self, pose: Pose2D, goal: Goal) -> np.ndarray | None:
@@ -614,6 +636,11 @@ class Runtime:
                         g.recoveries += 1
                         self.recoveries += 1
                         g.recovery = ("backup", now + self.cfg.recovery_backup_s)
+                        last, g.recovery_xy = g.recovery_xy, (pose.x, pose.y)
+                        g.recovery_again = (
+                            last is not None
+                            and math.hypot(pose.x - last[0], pose.y - last[1]) < RECOVERY_AGAIN_M
+                        )
                         g.blocked_since = None
             elif not blocked:
                 g.blocked_since = None

@@ -3,8 +3,8 @@
 The recording (:class:`~ugv_stack.bridge.rosbag.BagRecorder` behind the rmw_zenoh bridge's tap)
 holds, in the control loop's order: the samples each tick took in (CDR as received), the command
 each tick sent (TwistStamped, stamped with the tick's time), and the session's events on
-``/ugv_stack/events`` (the ``map -> odom`` anchor, every change of goal with the time used, the
-shutdown). :func:`replay_bag` feeds the same messages to a fresh runtime in the same grouping and
+``/ugv_stack/events`` (the field, model and runtime configuration with their SHA-256, the
+``map -> odom`` anchor, every change of goal with the time used, the shutdown). :func:`replay_bag` feeds the same messages to a fresh runtime in the same grouping and
 ticks it at the recorded times, so the same code and model must give the same commands: a
 recording from the robot becomes a regression test (hardware-in-the-loop replay). A different
 model or configuration gives the commands it would have sent, next to the recorded ones.
@@ -16,9 +16,10 @@ side (its watchdog reads the measured loop time).
 
 from __future__ import annotations
 
+import hashlib
 import json
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from pathlib import Path
 
 from ugv_stack.bridge.rmw_zenoh import EVENT_TOPIC, RosCodec
@@ -43,6 +44,22 @@ class ReplayResult:
     max_dv: float = 0.0  # [m/s]
     max_dw: float = 0.0  # [rad/s]
     differing_ticks: int = 0  # |dv| or |dw| above 1e-9
+    mismatch: list[str] = field(default_factory=list)  # "field" / "model": not the recorded one
+
+
+def _config_from(recorded: dict) -> RuntimeConfig:
+    """The RuntimeConfig a session recorded (JSON lists back to tuples; unknown keys dropped)."""
+    defaults = RuntimeConfig()
+    kw = {}
+    for f in fields(RuntimeConfig):
+        if f.name in recorded:
+            v = recorded[f.name]
+            kw[f.name] = tuple(v) if isinstance(getattr(defaults, f.name), tuple) else v
+    return RuntimeConfig(**kw)
+
+
+def _sha256(path) -> str:
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
 
 
 def replay_bag(
@@ -52,8 +69,14 @@ def replay_bag(
     *,
     config: RuntimeConfig | None = None,
     cmd_topic: str | None = None,
+    field_path: str | Path | None = None,
+    model_path: str | Path | None = None,
 ) -> ReplayResult:
-    """Run the recording at ``path`` through a new runtime (``policy``, ``fm``, ``config``)."""
+    """Run the recording at ``path`` through a new runtime (``policy``, ``fm``).
+
+    The runtime's configuration is the one the session recorded (its ``session`` event), unless
+    ``config`` is given. ``field_path`` / ``model_path``: the files ``fm`` and ``policy`` came
+    from, compared with the recorded ones (``ReplayResult.mismatch`` says which differ)."""
     from rosbags.highlevel import AnyReader
 
     from ugv_stack.bridge.rosbag import _detail, _typestore
@@ -62,8 +85,15 @@ def replay_bag(
     if not p.exists():
         raise UserError(f"{p}: recording not found")
     codec = RosCodec()
-    rt = Runtime(policy, fm, config or RuntimeConfig())
+    rt: Runtime | None = None
     res = ReplayResult()
+
+    def runtime() -> Runtime:
+        nonlocal rt
+        if rt is None:
+            rt = Runtime(policy, fm, config or RuntimeConfig())
+        return rt
+
     pending: list = []  # the samples of the tick in progress
     done = False
     try:
@@ -74,7 +104,7 @@ def replay_bag(
             if len(cmds) != 1:
                 raise UserError(
                     f"{p}: expected one command topic, found "
-                    f"{sorted(c.topic for c in cmds) or 'none'} (give cmd_topic)"
+                    f"{sorted(c.topic for c in cmds) or 'none'} (give --cmd-topic)"
                 )
             cmd_conn = cmds[0]
             if not any(c.topic == EVENT_TOPIC for c in reader.connections):
@@ -86,17 +116,25 @@ def replay_bag(
                     break
                 if conn.topic == EVENT_TOPIC:
                     ev = json.loads(reader.deserialize(raw, conn.msgtype).data)
-                    done = _apply_event(rt, ev, res)
+                    if ev.get("event") == "session" and rt is None:
+                        if config is None:
+                            rt = Runtime(policy, fm, _config_from(ev.get("config", {})))
+                        for what, given in (("field", field_path), ("model", model_path)):
+                            if given is not None and _sha256(given) != ev.get(f"{what}_sha256"):
+                                res.mismatch.append(what)
+                        continue
+                    done = _apply_event(runtime(), ev, res)
                 elif conn.id == cmd_conn.id:
                     m = reader.deserialize(raw, conn.msgtype)
                     tw = getattr(m, "twist", m)
                     now = t_ns * 1e-9
                     if hasattr(m, "header"):
                         now = m.header.stamp.sec + m.header.stamp.nanosec * 1e-9
+                    r = runtime()
                     for msg in pending:
-                        rt.handle(msg)
+                        r.handle(msg)
                     pending.clear()
-                    out = rt.tick(now)
+                    out = r.tick(now)
                     res.ticks += 1
                     res.recorded.append((now, float(tw.linear.x), float(tw.angular.z)))
                     res.replayed.append((now, out.cmd.v, out.cmd.w))
@@ -145,5 +183,6 @@ def summary(res: ReplayResult) -> dict:
         "skipped_samples": res.skipped,
         "statuses": [list(s) for s in res.statuses if s[1] != "active"],
         "identical": res.differing_ticks == 0 and res.ticks > 0,
+        "not_as_recorded": list(res.mismatch),
         "finite": all(math.isfinite(v) and math.isfinite(w) for _, v, w in res.replayed),
     }

@@ -34,6 +34,7 @@ from __future__ import annotations
 import itertools
 import math
 import os
+import re
 import struct
 import threading
 import time
@@ -90,6 +91,23 @@ ROBOT_TOPICS = (
     TopicSpec("/imu", "sensor_msgs/msg/Imu"),
 )
 CMD_TOPIC = TopicSpec("/cmd_vel", "geometry_msgs/msg/TwistStamped")
+
+
+_ROS_TOKEN = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
+
+
+def check_namespace(namespace: str) -> str:
+    """A ROS namespace (``/robot1``, ``farm/robot1`` or empty) without its outer slashes;
+    ValueError naming the bad token otherwise (each token: letters, digits and _, not starting
+    with a digit)."""
+    ns = namespace.strip("/")
+    for token in ns.split("/") if ns else ():
+        if not _ROS_TOKEN.match(token):
+            raise ValueError(
+                f"namespace {namespace!r}: token {token!r} is not a ROS name "
+                "(letters, digits and _, not starting with a digit)"
+            )
+    return ns
 
 
 def dds_type_name(msgtype: str) -> str:
@@ -164,6 +182,26 @@ def entity_token(
     )
 
 
+def _ros_stamp(t: float) -> tuple[int, int]:
+    """(sec, nanosec) of a time [s], as a ROS builtin_interfaces/Time."""
+    ns = max(int(round(float(t) * 1e9)), 0)
+    return ns // 1_000_000_000, ns % 1_000_000_000
+
+
+def ros_time(t: float) -> float:
+    """``t`` [s] as it comes back from a ROS stamp (``sec + nanosec * 1e-9``), a value that
+    survives the round trip exactly: ticking at it makes a recorded TwistStamped give the tick's
+    time back bit for bit (a raw clock value does not, about one time in fifteen)."""
+    q = t
+    for _ in range(4):
+        sec, nsec = _ros_stamp(q)
+        q2 = sec + nsec * 1e-9
+        if q2 == q:
+            break
+        q = q2
+    return q
+
+
 def _typestore():
     from rosbags.typesys import Stores, get_typestore
 
@@ -179,8 +217,7 @@ class RosCodec:
         self.T = self.store.types
 
     def _time(self, t: float):
-        ns = max(int(round(float(t) * 1e9)), 0)
-        return self.T["builtin_interfaces/msg/Time"](ns // 1_000_000_000, ns % 1_000_000_000)
+        return self.T["builtin_interfaces/msg/Time"](*_ros_stamp(t))
 
     def _header(self, stamp: float, frame: str):
         return self.T["std_msgs/msg/Header"](self._time(stamp), frame)
@@ -282,13 +319,15 @@ class BridgeCounters:
     lost: dict[str, int] = field(default_factory=dict)  # sequence-number gaps
     dropped: int = 0  # inbox overflow (the control loop did not poll)
     published: int = 0
+    tap_errors: int = 0  # the tap (recorder) raised and was switched off
 
 
 class RmwZenohBridge:
     """The robot's ROS 2 topics over an open zenoh ``session``; see the module docstring.
 
-    ``clock`` gives wall time [s] (the attachments' source time and the stamp of a command
-    published as plain Twist); ``cmd`` chooses /cmd_vel's type (TwistStamped on Jazzy, Twist for
+    ``namespace`` (e.g. ``/robot1``) prefixes every topic name and goes into the graph tokens;
+    ``clock`` gives wall time [s] (the attachments' source time and the recording's times);
+    ``cmd`` chooses /cmd_vel's type (TwistStamped on Jazzy, Twist for
     robots brought up without ``enable_stamped_cmd_vel``).
     """
 
@@ -307,6 +346,15 @@ class RmwZenohBridge:
     ) -> None:
         if cmd.msgtype not in ("geometry_msgs/msg/TwistStamped", "geometry_msgs/msg/Twist"):
             raise ValueError(f"/cmd_vel type {cmd.msgtype!r}: expected Twist or TwistStamped")
+        ns = check_namespace(namespace)
+        if not _ROS_TOKEN.match(node):
+            raise ValueError(
+                f"node name {node!r}: letters, digits and _, not starting with a digit"
+            )
+        namespace = f"/{ns}" if ns else ""
+        topics = tuple(TopicSpec(namespace + t.name, t.msgtype, t.qos) for t in topics)
+        cmd = TopicSpec(namespace + cmd.name, cmd.msgtype, cmd.qos)
+        self.topics = topics
         self.session = session
         self.domain = int(domain)
         self.clock = clock
@@ -317,8 +365,8 @@ class RmwZenohBridge:
         self.counters = BridgeCounters()
         self.codec = RosCodec()
         self._lock = threading.Lock()
-        # (message, (topic, msgtype, receive time [ns], CDR)) in arrival order
-        self._inbox: deque[tuple[Scan | Odometry | Imu, tuple]] = deque()
+        self._inbox: deque[tuple[TopicSpec, bytes, float]] = deque()  # (topic, CDR, received)
+        self.tap_error = ""  # why the tap was switched off (empty while it works)
         self._last_seq: dict[tuple[str, bytes], int] = {}
         self._lags: deque[float] = deque(maxlen=LAG_WINDOW)  # receive time - stamp [s]
         self._gid = os.urandom(GID_LEN)
@@ -347,14 +395,13 @@ class RmwZenohBridge:
         def on_sample(sample) -> None:  # a zenoh thread: never raise
             c = self.counters
             try:
+                t_recv = self.clock()
                 raw = sample.payload.to_bytes()
                 att = sample.attachment
                 seq = gid = None
                 if att is not None:
                     seq, _, gid = parse_attachment(att.to_bytes())
-                t_recv = self.clock()
-                msg = self.codec.decode(spec.msgtype, raw, t_recv)
-            except Exception:  # noqa: BLE001 - any undecodable sample is counted, not raised
+            except Exception:  # noqa: BLE001 - any unreadable sample is counted, not raised
                 with self._lock:
                     c.malformed[spec.name] = c.malformed.get(spec.name, 0) + 1
                 return
@@ -364,25 +411,51 @@ class RmwZenohBridge:
                     last = self._last_seq.get((spec.name, gid))
                     if last is not None and seq > last + 1:
                         c.lost[spec.name] = c.lost.get(spec.name, 0) + seq - last - 1
-                    self._last_seq[(spec.name, gid)] = seq
-                self._lags.append(t_recv - float(msg.header.stamp))
+                    if last is None or seq > last:  # a late or repeated one is not a new gap
+                        self._last_seq[(spec.name, gid)] = seq
                 if len(self._inbox) >= INBOX_MAX:
                     self._inbox.popleft()
                     c.dropped += 1
-                self._inbox.append((msg, (spec.name, spec.msgtype, int(t_recv * 1e9), raw)))
+                self._inbox.append((spec, raw, t_recv))
 
         return on_sample
 
     def poll(self) -> list[Scan | Odometry | Imu]:
-        """The messages received since the last poll, in arrival order (each also given to the
-        tap, on the caller's thread)."""
+        """The messages received since the last poll, in arrival order, decoded here on the
+        caller's thread (a sample without a header stamp gets the poll's time, the time the
+        recording keeps, so a replay decodes it alike); each is also given to the tap."""
         with self._lock:
             items = list(self._inbox)
             self._inbox.clear()
-        if self.tap is not None:
-            for _, (topic, msgtype, _, raw) in items:
-                self.tap(topic, msgtype, self._tap_ns(), raw)
-        return [m for m, _ in items]
+        out: list[Scan | Odometry | Imu] = []
+        c = self.counters
+        for spec, raw, t_recv in items:
+            t_ns = self._tap_ns()
+            self._to_tap(spec.name, spec.msgtype, t_ns, raw)
+            try:
+                msg = self.codec.decode(spec.msgtype, raw, t_ns * 1e-9)
+            except Exception:  # noqa: BLE001 - any undecodable sample is counted, not raised
+                with self._lock:
+                    c.malformed[spec.name] = c.malformed.get(spec.name, 0) + 1
+                continue
+            stamp = float(msg.header.stamp)
+            if stamp != t_ns * 1e-9:  # a real stamp: what the robot's clock said
+                with self._lock:
+                    self._lags.append(t_recv - stamp)
+            out.append(msg)
+        return out
+
+    def _to_tap(self, topic: str, msgtype: str, t_ns: int, raw: bytes) -> None:
+        """Hand one sample to the tap; a tap that raises (a full disk under a recorder) is
+        switched off and counted, never allowed to take the control loop down."""
+        if self.tap is None:
+            return
+        try:
+            self.tap(topic, msgtype, t_ns, raw)
+        except Exception as e:  # noqa: BLE001 - recording is never worth a crash
+            self.tap = None
+            self.counters.tap_errors += 1
+            self.tap_error = f"{type(e).__name__}: {e}"
 
     def _tap_ns(self) -> int:
         """Now [ns] for the tap, strictly after the last one (the recording's order)."""
@@ -395,7 +468,7 @@ class RmwZenohBridge:
         if self.tap is not None:
             msg = self.codec.T["std_msgs/msg/String"](text)
             raw = bytes(self.codec.store.serialize_cdr(msg, "std_msgs/msg/String"))
-            self.tap(topic, "std_msgs/msg/String", self._tap_ns(), raw)
+            self._to_tap(topic, "std_msgs/msg/String", self._tap_ns(), raw)
 
     def stamp_lag_s(self) -> float | None:
         """Median of (receive time - header stamp) [s] over the last LAG_WINDOW samples: the
@@ -416,7 +489,7 @@ class RmwZenohBridge:
         self._pub.put(payload, attachment=attachment(next(self._seq), t_ns, self._gid))
         self.counters.published += 1
         if self.tap is not None:
-            self.tap(self.cmd.name, self.cmd.msgtype, self._tap_ns(), payload)
+            self._to_tap(self.cmd.name, self.cmd.msgtype, self._tap_ns(), payload)
 
     def close(self) -> None:
         """Undeclare the subscriptions, the publisher and the graph tokens."""

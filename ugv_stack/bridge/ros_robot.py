@@ -4,8 +4,9 @@
 changes out, one control tick per :meth:`RosSession.step`. Each step hands the messages the
 bridge received since the last one to the runtime, ticks it at the wall-clock time ``clock()``
 (ROS stamps are wall time on the robot) and publishes its command, so /cmd_vel carries a fresh
-command every period whether or not the runtime has a goal: turtlebot3_node stops the wheels when
-commands stop coming.
+command every period whether or not the runtime has a goal. A base may hold the last command it
+got: the service ends with stop commands, but a crash or a dropped link leaves the last one in
+force unless the robot times commands out itself (see docs/ros.md).
 
 Frames: the robot's odometry starts wherever it booted; the field frame is the map's. The first
 finite odometry message anchors ``map -> odom`` so that the robot stands at ``start`` (a field
@@ -15,14 +16,17 @@ keeps it right.
 
 from __future__ import annotations
 
+import hashlib
 import json
 import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
+from pathlib import Path
 
 import numpy as np
 
+from ugv_stack.bridge.rmw_zenoh import ros_time
 from ugv_stack.field import FieldMap
 from ugv_stack.messages import GoalStatus, Odometry, Pose2D
 from ugv_stack.mission import GoalSession, goal_outcome
@@ -96,7 +100,8 @@ class RosSession(GoalSession):
 
     @property
     def now(self) -> float:
-        return self.clock()
+        """The clock's time [s] as a ROS stamp carries it (so a recording replays exactly)."""
+        return ros_time(self.clock())
 
     def goal_clock(self) -> float:
         return self.clock()
@@ -122,6 +127,30 @@ class RosSession(GoalSession):
             self.anchored = True
             self._note({"event": "anchor", "map_from_odom": [mo.x, mo.y, mo.yaw]})
 
+    def ready(self) -> bool:
+        """Whether a goal may start: the map is anchored and odometry is fresh."""
+        return self.anchored and self.runtime._odom_fresh(self.now)
+
+    def note_session(self, field_path, model_path) -> None:
+        """Record what a replay needs to reproduce this session: the field, the model and the
+        runtime's configuration (with their SHA-256)."""
+        from dataclasses import asdict
+
+        def sha(p) -> str:
+            return hashlib.sha256(Path(p).read_bytes()).hexdigest()
+
+        self._note(
+            {
+                "event": "session",
+                "field": str(field_path),
+                "field_sha256": sha(field_path),
+                "model": str(model_path),
+                "model_sha256": sha(model_path),
+                "start": [self.start.x, self.start.y, self.start.yaw],
+                "config": asdict(self.runtime.cfg),
+            }
+        )
+
     def _note(self, event: dict) -> None:
         """Session events into the bridge's recording (if it has one)."""
         self.bridge.note(json.dumps(event))
@@ -138,7 +167,7 @@ class RosSession(GoalSession):
             if not self.anchored and isinstance(m, Odometry):
                 self._anchor(m)
             rt.handle(m)
-        now = self.clock()
+        now = self.now
         out = rt.tick(now)
         self.bridge.send(out.cmd)
         self.ticks += 1

@@ -99,6 +99,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 ROS_ROUTER = "tcp/127.0.0.1:7447"  # rmw_zenohd's default listener on the robot
+ROUTER_RETRY_S = 1.0  # between attempts to reach the robot's router [s]
 MAX_STAMP_LAG_S = 0.2  # a larger lag between the robot's stamps and this clock gets a warning
 CONTROL_PERIOD_S = 0.1  # the runtime's tick [s]
 
@@ -113,29 +114,39 @@ def _parse_start(text: str) -> Pose2D:
     return Pose2D(x, y, yaw)
 
 
-def _port(endpoint: str) -> str | None:
-    return endpoint.rsplit(":", 1)[-1] if ":" in endpoint else None
+_LOCAL = {"127.0.0.1", "localhost", "0.0.0.0", "[::]", "[::1]", "::1", "::"}
+
+
+def _host_port(endpoint: str) -> tuple[str, str] | None:
+    """(host, port) of ``tcp/HOST:PORT[?meta]``; any local or wildcard address is "local"."""
+    addr = endpoint.split("/", 1)[-1].split("?", 1)[0].split("#", 1)[0]
+    if ":" not in addr:
+        return None
+    host, port = addr.rsplit(":", 1)
+    return ("local" if host in _LOCAL else host, port)
 
 
 def _ros_endpoints(a: argparse.Namespace) -> list[str]:
-    """The ROS router endpoints; refuses a ground-link listener on the router's port."""
+    """The ROS router endpoints; refuses a ground-link listener on the router's address."""
     ros = a.ros_connect or [ROS_ROUTER]
     listen = a.listen if a.listen is not None else a._default_listen
-    clash = {_port(e) for e in ros} & {_port(e) for e in listen}
-    if clash and a.config is None:
-        port = clash.pop()
-        raise UserError(
-            f"the ground link would listen on port {port}, the ROS router's (--ros-connect); "
-            f"give it another, e.g. --listen tcp/0.0.0.0:7448"
-        )
+    mine = {_host_port(e) for e in listen} - {None}
+    for e in ros:
+        hp = _host_port(e)
+        if hp is not None and (hp in mine or (hp[0] == "local" and ("local", hp[1]) in mine)):
+            raise UserError(
+                f"the ground link would listen on port {hp[1]}, the ROS router's (--ros-connect "
+                f"{e}); give it another, e.g. --listen tcp/0.0.0.0:7448"
+            )
     return ros
 
 
-def _open_ros(a: argparse.Namespace):
-    """(zenoh session, bridge) to the ROS 2 robot."""
+def _open_ros(a: argparse.Namespace, stop: threading.Event):
+    """(zenoh session, bridge) to the ROS 2 robot, once its router answers; (None, None) when
+    ``stop`` is set before it does."""
     import os
 
-    from ugv_stack.bridge.rmw_zenoh import CMD_TOPIC, ROBOT_TOPICS, RmwZenohBridge, TopicSpec
+    from ugv_stack.bridge.rmw_zenoh import CMD_TOPIC, RmwZenohBridge, TopicSpec
     from ugv_stack.bridge.zenoh_session import make_config, open_session
 
     domain = a.domain
@@ -144,30 +155,41 @@ def _open_ros(a: argparse.Namespace):
         if not env.isdigit():
             raise UserError(f"ROS_DOMAIN_ID: expected a number, got {env!r}")
         domain = int(env)
-    ns = a.namespace.strip("/")
     cmd_type = CMD_TOPIC.msgtype if a.cmd_type == "stamped" else "geometry_msgs/msg/Twist"
 
-    def topic(name: str) -> str:
-        return f"/{ns}{name}" if ns else name
+    def conf():
+        if a.ros_config is not None:
+            return make_config(config_file=a.ros_config, connect=a.ros_connect or ())
+        return make_config(mode="client", connect=_ros_endpoints(a), listen=[])
 
-    topics = tuple(TopicSpec(topic(t.name), t.msgtype, t.qos) for t in ROBOT_TOPICS)
+    # The robot's router may come up after the service (boot order): wait for it, saying so.
+    waited = False
+    while True:
+        try:
+            session = open_session(conf())
+            break
+        except UserError as e:
+            if stop.is_set():
+                return None, None
+            if not waited:
+                waited = True
+                print(
+                    f"ugv-stack: waiting for the robot's router: {e}", file=sys.stderr, flush=True
+                )
+            stop.wait(ROUTER_RETRY_S)
+    if waited:
+        print("ugv-stack: connected to the robot's router", file=sys.stderr, flush=True)
     recorder = None
-    if a.record:
-        from ugv_stack.bridge.rosbag import BagRecorder
-
-        recorder = BagRecorder(a.record)
-    if a.ros_config is not None:
-        conf = make_config(config_file=a.ros_config, connect=a.ros_connect or ())
-    else:
-        conf = make_config(mode="client", connect=_ros_endpoints(a), listen=[])
-    session = open_session(conf)
     try:
+        if a.record:  # after the session opened: a failed start leaves no half-written bag
+            from ugv_stack.bridge.rosbag import BagRecorder
+
+            recorder = BagRecorder(a.record)
         bridge = RmwZenohBridge(
             session,
             domain=domain,
-            namespace=f"/{ns}" if ns else "",
-            topics=topics,
-            cmd=TopicSpec(topic("/cmd_vel"), cmd_type),
+            namespace=a.namespace,
+            cmd=TopicSpec("/cmd_vel", cmd_type),
             tap=recorder,
         )
     except BaseException:
@@ -185,6 +207,21 @@ def _run(a: argparse.Namespace) -> int:
             "choose the robot: --sim (the simulated robot) or --ros (a ROS 2 robot over "
             "rmw_zenoh)" + ("" if not a.sim else "; not both")
         )
+    if a.sim:
+        given = [
+            flag
+            for flag, v in (
+                ("--ros-connect", a.ros_connect),
+                ("--domain", a.domain),
+                ("--namespace", a.namespace),
+                ("--ros-config", a.ros_config),
+                ("--record", a.record),
+                ("--cmd-type", a.cmd_type != "stamped"),
+            )
+            if v
+        ]
+        if given:
+            raise UserError(f"{', '.join(given)}: only with --ros (this run drives --sim)")
     from ugv_stack.bridge.zenoh_session import config_from_args
     from ugv_stack.commands.onboard_link import open_onboard_link
     from ugv_stack.field import DEMO_FIELD, load_field
@@ -206,56 +243,84 @@ def _run(a: argparse.Namespace) -> int:
     if a.out:  # now, not at shutdown: an unwritable folder must not cost the mission's report
         Path(a.out).mkdir(parents=True, exist_ok=True)
     policy = OnnxPolicy(a.model or DEFAULT_MODEL)
-    if a.ros and a.ros_config is None:
-        _ros_endpoints(a)  # before anything opens: a port clash is a one-line error
+    if a.ros:  # before anything opens: these are one-line errors, with no work started
+        from ugv_stack.bridge.rmw_zenoh import check_namespace
+
+        if a.ros_config is None:
+            _ros_endpoints(a)
+        try:
+            check_namespace(a.namespace)
+        except ValueError as e:
+            raise UserError(f"--namespace: {e}") from None
+        if a.record and Path(a.record).exists():
+            raise UserError(f"--record: {a.record}: already exists (a rosbag2 needs a new folder)")
 
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
-    ros_session = bridge = None
-    if a.ros:
-        from ugv_stack.bridge.ros_robot import RosSession
-
-        ros_session, bridge = _open_ros(a)
-        session = RosSession(fm, policy, bridge, start=start, supervisor=not a.no_supervisor)
-    else:
-        from sim.sil import SilSession
-
-        session = SilSession(
-            fm, policy, start=start, seed=a.seed, mode=a.sim_mode, supervisor=not a.no_supervisor
-        )
     telemetry = {"pose": None, "speed": 0.0, "goal": None, "safety": "idle"}
-    try:
-        handle = open_onboard_link(
-            robot=a.robot,
-            field=fm,
-            db=a.db,
-            key=a.key or default_key_path(a.robot),
-            conf=config_from_args(a),
-            preempt=a.preempt,
-            telemetry_source=lambda: dict(telemetry),
-        )
-    except BaseException:
-        _close_robot(session, bridge, ros_session)
-        raise
-    queue = handle.queue
+    # The goal link first: goals are accepted and stored while the robot is not there yet.
+    handle = open_onboard_link(
+        robot=a.robot,
+        field=fm,
+        db=a.db,
+        key=a.key or default_key_path(a.robot),
+        conf=config_from_args(a),
+        preempt=a.preempt,
+        telemetry_source=lambda: dict(telemetry),
+    )
     print(
         json.dumps({"event": "ready", "robot": a.robot, "base": handle.link.keys.base}), flush=True
     )
-    resumed = queue.active()
-    warned_lag = False
+    ros_session = bridge = None
     try:
-        if resumed is not None:
-            print(json.dumps({"event": "resume", "goal_id": resumed.goal_id}), flush=True)
-            _start_goal(session, queue, resumed)
+        if a.ros:
+            from ugv_stack.bridge.ros_robot import RosSession
+
+            ros_session, bridge = _open_ros(a, stop)
+            if bridge is None:  # stopped while waiting for the robot
+                counters = handle.link.counters()
+                handle.close()
+                print(json.dumps({"event": "stopped", "goals": 0, **counters}), flush=True)
+                return 0
+            session = RosSession(fm, policy, bridge, start=start, supervisor=not a.no_supervisor)
+            session.note_session(a.field or DEMO_FIELD, a.model or DEFAULT_MODEL)
+        else:
+            from sim.sil import SilSession
+
+            session = SilSession(
+                fm,
+                policy,
+                start=start,
+                seed=a.seed,
+                mode=a.sim_mode,
+                supervisor=not a.no_supervisor,
+            )
+    except BaseException:
+        if bridge is not None:
+            bridge.close()
+            ros_session.close()
+        handle.close()
+        raise
+    queue = handle.queue
+    resumed = queue.active()
+    warned_lag = warned_tap = False
+    try:
         while not stop.is_set():
             t_tick = time.perf_counter()
             g = session.goal
-            if g is None:
+            # A goal starts only once the robot's state is known (on ROS: the first odometry
+            # has anchored the map, and odometry is fresh); until then it stays as it is in the
+            # queue: active (to resume) or queued.
+            if resumed is not None and session.ready():
+                print(json.dumps({"event": "resume", "goal_id": resumed.goal_id}), flush=True)
+                _start_goal(session, queue, resumed)
+                resumed = None
+            elif g is None and resumed is None and session.ready():
                 nxt = queue.next_goal(time.time())
                 if nxt is not None:
                     _start_goal(session, queue, nxt)
-            else:
+            elif g is not None:
                 rec = queue.get(g.goal_id)
                 if rec is not None and rec.state == "cancelled":
                     session.cancel()
@@ -274,6 +339,14 @@ def _run(a: argparse.Namespace) -> int:
             if a.ros:
                 st = session.runtime.last_state
                 telemetry["speed"] = None if st is None else round(st.v, 3)
+                if bridge.tap_error and not warned_tap:
+                    warned_tap = True
+                    print(
+                        f"ugv-stack: error: recording stopped ({bridge.tap_error}); the robot "
+                        "goes on",
+                        file=sys.stderr,
+                        flush=True,
+                    )
                 lag = bridge.stamp_lag_s()
                 if lag is not None and abs(lag) > MAX_STAMP_LAG_S and not warned_lag:
                     warned_lag = True
@@ -292,10 +365,12 @@ def _run(a: argparse.Namespace) -> int:
             if a.ros or a.realtime or idle:
                 stop.wait(max(0.0, CONTROL_PERIOD_S - (time.perf_counter() - t_tick)))
     finally:
+        if bridge is not None:
+            _stop_ros(session, bridge)  # first: whatever went wrong, the robot gets its stops
         counters = handle.link.counters()
         res = session.result()
         points = list(session.goal_points)
-        _close_robot(session, bridge, ros_session)  # on ROS: stop commands, then let go
+        _close_robot(session, bridge, ros_session)
         extra = {}
         if bridge is not None:
             extra["ros"] = _ros_counters(bridge)
@@ -331,33 +406,50 @@ def _run(a: argparse.Namespace) -> int:
 
 def _ros_counters(bridge) -> dict:
     c = bridge.counters
-    return {
+    out = {
         "received": dict(c.received),
         "malformed": dict(c.malformed),
         "lost": dict(c.lost),
         "dropped": c.dropped,
         "published": c.published,
     }
+    if c.tap_errors:
+        out["recording_error"] = bridge.tap_error
+    return out
 
 
-def _close_robot(session, bridge, ros_session) -> None:
-    """Stop the robot and let go of it: on ROS, a few stop commands first (a base holds the
-    last /cmd_vel it got), then the bridge and its zenoh session."""
-    if bridge is None:
-        session.close()
-        return
+def _stop_ros(session, bridge) -> None:
+    """Stop a ROS robot: the end mark in the recording (the tap never raises), then three stop
+    commands (a base may hold the last /cmd_vel it got), each tried on its own; never raises."""
     from ugv_stack.messages import Twist
 
     try:
         session.shutdown()
-        for _ in range(3):
+    except Exception:  # noqa: BLE001 - the recording's end mark is not worth a stop command
+        pass
+    for _ in range(3):
+        try:
             bridge.send(Twist(0.0, 0.0, time.time()))
-    finally:
+        except Exception as e:  # noqa: BLE001 - keep trying the others
+            print(f"ugv-stack: error: stop command not sent: {e}", file=sys.stderr, flush=True)
+
+
+def _close_robot(session, bridge, ros_session) -> None:
+    """Let go of the robot: the simulator, or the bridge, its zenoh session and the recording
+    (what arrived after the last tick is flushed into it first)."""
+    if bridge is None:
+        session.close()
+        return
+    try:
         bridge.close()
         ros_session.close()
-        bridge.poll()  # what arrived after the last tick: to the recording (if any) too
+        bridge.poll()
+    finally:
         if bridge.recorder is not None:
-            bridge.recorder.close()
+            try:
+                bridge.recorder.close()
+            except Exception as e:  # noqa: BLE001 - a full disk: say so, keep shutting down
+                print(f"ugv-stack: error: the recording did not close: {e}", file=sys.stderr)
 
 
 def write_ros_report(out_dir: Path, fm, res, ros: dict, *, supervisor: bool) -> dict:

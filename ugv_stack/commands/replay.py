@@ -21,6 +21,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("bag", help="rosbag2 folder written by `ugv-stack run --ros --record`")
     p.add_argument("--field", default=None, help="field map YAML (default: the demo field)")
     p.add_argument("--model", default=None, help="ONNX policy (default: the shipped one)")
+    p.add_argument(
+        "--cmd-topic", default=None, help="the command topic, when the bag holds several"
+    )
     p.add_argument("--expect-identical", action="store_true", help="exit 1 if any tick differs")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=_run)
@@ -31,8 +34,16 @@ def _run(a: argparse.Namespace) -> int:
     from ugv_stack.field import DEMO_FIELD, load_field
     from ugv_stack.policy.onnx_runner import DEFAULT_MODEL, OnnxPolicy
 
-    fm = load_field(a.field or DEMO_FIELD)
-    res = replay_bag(a.bag, fm, OnnxPolicy(a.model or DEFAULT_MODEL))
+    field_path, model_path = a.field or DEMO_FIELD, a.model or DEFAULT_MODEL
+    fm = load_field(field_path)
+    res = replay_bag(
+        a.bag,
+        fm,
+        OnnxPolicy(model_path),
+        cmd_topic=a.cmd_topic,
+        field_path=field_path,
+        model_path=model_path,
+    )
     out = summary(res)
     if a.json:
         print(json.dumps(out))
@@ -46,6 +57,8 @@ def _run(a: argparse.Namespace) -> int:
                 else ""
             )
         )
+        for what in out["not_as_recorded"]:
+            print(f"  note: the {what} is not the one the session recorded (different SHA-256)")
         for goal_id, state, reason in out["statuses"]:
             print(f"  {goal_id}: {state}{' (' + reason + ')' if reason else ''}")
     return 1 if a.expect_identical and not out["identical"] else 0

@@ -67,6 +67,14 @@ def _ros_robot(a: argparse.Namespace) -> int:
     start = _parse_start(a.start)
     if not fm.inside(start.x, start.y):
         raise UserError(f"--start: ({start.x}, {start.y}) lies outside the field")
+    from ugv_stack.goals.reasons import Reject
+    from ugv_stack.goals.schema import check_reachable
+    from ugv_stack.safety.geometry import BURGER_RADIUS_M
+
+    try:  # the robot must fit where it starts: not on a plant, a stone or the fence
+        check_reachable(fm, start.x, start.y, BURGER_RADIUS_M)
+    except Reject as r:
+        raise UserError(f"--start: {r}") from None
     from sim.ros_robot import SimRosRobot
 
     listen = a.listen or ["tcp/127.0.0.1:7447"]
@@ -96,6 +104,7 @@ def _ros_robot(a: argparse.Namespace) -> int:
                     "pose": {"x": round(p.x, 3), "y": round(p.y, 3), "yaw": round(p.yaw, 3)},
                     "sim_time_s": round(truth["time"], 1),
                     "commands": robot.commands,
+                    "last_command": robot.last_command,
                     "bad_commands": robot.bad_commands,
                     "contacts": [c.kind for c in truth["contacts"]],
                 }
