@@ -225,3 +225,33 @@ def test_same_messages_give_the_same_commands():
     assert a == b
     assert len({r[2] for r in a}) >= 2  # the supervisor acted on some ticks, not on others
     assert _replay(4) != a
+
+
+def test_odometry_restarting_at_its_origin_keeps_the_field_pose():
+    """turtlebot3_node restarted under a running runtime: odometry jumps from (3.0, 1.0, 0.5)
+    back to (0, 0, 0) while the robot stands still. After the EKF's reset the runtime re-anchors
+    map -> odom so the robot stays where it is in the field (without it, the field pose would
+    jump by over 3 m and the crop rule would guard the wrong plants)."""
+    from ugv_stack.field import DEMO_FIELD, load_field
+
+    rt = Runtime(HeadingPolicy(), load_field(DEMO_FIELD), RuntimeConfig(localise=False))
+    rt.map_from_odom = Pose2D(-1.9, 1.0, 0.0)  # odom (3.0, 1.0) is field (1.1, 2.0)
+    t = 100.0
+    for _ in range(20):
+        t += 0.05
+        rt.handle(Odometry(Header(t, "odom"), Pose2D(3.0, 1.0, 0.5), 0.0, 0.0))
+    before = rt._to_map(rt.ekf.pose())
+    assert (before.x, before.y) == pytest.approx((1.1, 2.0), abs=0.01)
+    for _ in range(10):
+        t += 0.05
+        rt.handle(Odometry(Header(t, "odom"), Pose2D(0.0, 0.0, 0.0), 0.0, 0.0))
+    assert rt.ekf.counters.resets == 2 and rt.odometry_restarts == 1
+    after = rt._to_map(rt.ekf.pose())
+    assert (after.x, after.y, after.yaw) == pytest.approx(
+        (before.x, before.y, before.yaw), abs=0.02
+    )
+    # A re-initialisation elsewhere (not at the origin) is left to the odometry.
+    for _ in range(10):
+        t += 0.05
+        rt.handle(Odometry(Header(t, "odom"), Pose2D(2.0, 2.0, 0.0), 0.0, 0.0))
+    assert rt.ekf.counters.resets == 3 and rt.odometry_restarts == 1

@@ -43,7 +43,7 @@ from ugv_stack.field import FieldMap
 from ugv_stack.global_planner import GlobalPlanner, PlanConfig
 from ugv_stack.messages import Goal, GoalStatus, Imu, Odometry, Pose2D, Scan, Twist
 from ugv_stack.perception.ekf import EstimatedState, OdomEKF
-from ugv_stack.perception.localise import LocaliseConfig, MapMatcher, apply_step
+from ugv_stack.perception.localise import LocaliseConfig, MapMatcher, anchor, apply_step
 from ugv_stack.perception.scan import CleanScan, Sectors, clean_scan, scan_sectors
 from ugv_stack.perception.tracker import PeopleTracker
 from ugv_stack.planning import (
@@ -70,6 +70,7 @@ from ugv_stack.safety.walkways import Walkways
 BLOCKING_RULES = frozenset({"protective_field", "crop", "unknown_sector", "approach", "hold"})
 MAX_BEAMS = 8192  # a longer scan is malformed: no 2-D LiDAR here sends more, and its
 # cleaning alone would overrun the tick (200,000 beams took 0.13-0.20 s)
+ODOM_ORIGIN_M = 0.05  # odometry this close to (0, 0, 0) after a reset: it restarted [m]
 RECOVERY_AGAIN_M = 0.3  # a recovery this close to the last one's start is "the same spot" [m]
 EVADE_KEEP_M = 0.05  # keep last tick's evasive command while within this of the best [m]
 # (v [m/s], w [rad/s]) tried when a person is predicted to walk into the standing robot.
@@ -211,6 +212,7 @@ class Runtime:
         self._walkways = Walkways(field_map.people) if field_map.people else None
         self.matcher = MapMatcher(field_map, LocaliseConfig()) if config.localise else None
         self.map_corrections = 0  # scans whose map match corrected map_from_odom
+        self.odometry_restarts = 0  # odometry back at its origin: map -> odom re-anchored
         self._pending_match: tuple[CleanScan, Pose2D] | None = None
         self.clean: CleanScan | None = None
         self.sectors: Sectors | None = None
@@ -236,8 +238,11 @@ class Runtime:
             elif isinstance(msg, (Odometry, Imu)):
                 invalid = self.ekf.counters.invalid
                 if isinstance(msg, Odometry):
+                    resets, before = self.ekf.counters.resets, self.ekf.pose()
                     if self.ekf.update_odom(msg):
                         self.odom_stamp = float(msg.header.stamp)
+                    if self.ekf.counters.resets > resets and before is not None:
+                        self._odometry_restarted(before)
                 else:
                     self.ekf.update_imu(msg)
                 if self.ekf.counters.invalid > invalid:  # late/duplicate/gated are not malformed
@@ -249,6 +254,21 @@ class Runtime:
         dt_us = (self.clock() - t0) * 1e6
         key = "scan_us" if isinstance(msg, Scan) else "odom_imu_us"
         self._sense_us[key] = self._sense_us.get(key, 0.0) + dt_us
+
+    def _odometry_restarted(self, before: Pose2D) -> None:
+        """The EKF re-initialised on odometry far from its last pose. When that odometry is back
+        at its origin (turtlebot3_node restarted under the runtime and reset its odometry), the
+        robot has not moved: keep its field pose by re-anchoring ``map -> odom`` at it, instead
+        of jumping to wherever the old anchor puts the new origin. Any other re-initialisation
+        (the filter's own divergence) is left to the odometry."""
+        after = self.ekf.pose()
+        if after is None:
+            return
+        at_origin = math.hypot(after.x, after.y) < ODOM_ORIGIN_M and abs(after.yaw) < 0.05
+        if at_origin and math.hypot(before.x, before.y) > 2 * ODOM_ORIGIN_M:
+            self.map_from_odom = anchor(self._to_map(before), after)
+            self._pending_match = None  # taken in the old odometry frame
+            self.odometry_restarts += 1
 
     def _handle_scan(self, msg: Scan) -> None:
         """Clean and reduce a scan; a malformed one raises ValueError/TypeError, changing nothing.

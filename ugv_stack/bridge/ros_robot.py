@@ -30,19 +30,14 @@ from ugv_stack.bridge.rmw_zenoh import ros_time
 from ugv_stack.field import FieldMap
 from ugv_stack.messages import GoalStatus, Odometry, Pose2D
 from ugv_stack.mission import GoalSession, goal_outcome
+from ugv_stack.perception.localise import anchor
 from ugv_stack.runtime import Runtime, RuntimeConfig, TickOutput
 
 
 def map_from_odom(start: Pose2D, odom: Pose2D) -> Pose2D:
     """The ``map -> odom`` transform that puts the odometry pose ``odom`` at field pose
     ``start``: M with M * odom = start."""
-    yaw = start.yaw - odom.yaw
-    c, s = math.cos(yaw), math.sin(yaw)
-    return Pose2D(
-        start.x - (c * odom.x - s * odom.y),
-        start.y - (s * odom.x + c * odom.y),
-        math.atan2(math.sin(yaw), math.cos(yaw)),
-    )
+    return anchor(start, odom)
 
 
 @dataclass

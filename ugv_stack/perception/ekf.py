@@ -311,6 +311,13 @@ class OdomEKF:
         """Stamp [s] of the newest fused measurement (-inf before any)."""
         return self._posterior()[2] if self.initialized else -math.inf
 
+    def pose(self) -> Pose2D | None:
+        """The posterior pose (odom frame), cheaply (no covariance copy); None before any."""
+        if not self.initialized:
+            return None
+        x = self._posterior()[0]
+        return Pose2D(float(x[X]), float(x[Y]), float(x[YAW]))
+
     # -- internals --------------------------------------------------------------------
     def _posterior(self) -> tuple[np.ndarray, np.ndarray, float]:
         if self._entries:

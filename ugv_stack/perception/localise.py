@@ -188,3 +188,16 @@ def apply_step(
     x0 = bx - (c2 * odom_pose.x - s2 * odom_pose.y)
     y0 = by - (s2 * odom_pose.x + c2 * odom_pose.y)
     return Pose2D(x0, y0, math.atan2(math.sin(yaw), math.cos(yaw)))
+
+
+def anchor(map_pose: Pose2D, odom_pose: Pose2D) -> Pose2D:
+    """The ``map -> odom`` transform M with M * ``odom_pose`` = ``map_pose``: where the robot is
+    in the field when its odometry says ``odom_pose`` (a start pose, or continuity across an
+    odometry restart)."""
+    yaw = map_pose.yaw - odom_pose.yaw
+    c, s = math.cos(yaw), math.sin(yaw)
+    return Pose2D(
+        map_pose.x - (c * odom_pose.x - s * odom_pose.y),
+        map_pose.y - (s * odom_pose.x + c * odom_pose.y),
+        math.atan2(math.sin(yaw), math.cos(yaw)),
+    )
