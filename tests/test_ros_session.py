@@ -199,3 +199,35 @@ def test_a_recording_goes_to_a_new_folder_only(tmp_path):
         BagRecorder(tmp_path / "old")
     with pytest.raises(UserError, match="storage"):
         BagRecorder(tmp_path / "new", storage="tape")
+
+
+def test_the_recorder_writes_in_order_on_its_own_thread_and_reports_a_failed_write(tmp_path):
+    from ugv_stack.bridge.rmw_zenoh import RosCodec
+    from ugv_stack.bridge.rosbag import BagReader, BagRecorder
+    from ugv_stack.messages import Header, Imu
+
+    codec = RosCodec()
+    rec = BagRecorder(tmp_path / "bag")
+    for i in range(50):
+        raw = codec.imu(Imu(Header(10.0 + i * 0.05, "imu_link"), 0.01 * i))
+        rec("/imu", "sensor_msgs/msg/Imu", 1_000 + i, raw)
+    rec.close()
+    assert rec.written == 50 and rec.dropped == 0
+    wz = [m.msg.wz for m in BagReader(tmp_path / "bag", typestore="jazzy").messages()]
+    assert wz == pytest.approx([0.01 * i for i in range(50)])  # all of them, in call order
+    # A write that fails (a full disk) makes the next call raise, with the reason.
+    rec = BagRecorder(tmp_path / "bag2")
+
+    def full(*_):
+        raise OSError(28, "No space left on device")
+
+    rec._writer.write = full
+    raw = codec.imu(Imu(Header(1.0, "imu_link"), 0.0))
+    rec("/imu", "sensor_msgs/msg/Imu", 1, raw)
+    deadline = time.monotonic() + 5.0
+    while not rec.error and time.monotonic() < deadline:
+        time.sleep(0.01)
+    with pytest.raises(OSError, match="No space left"):
+        rec("/imu", "sensor_msgs/msg/Imu", 2, raw)
+    rec.close()
+    assert rec.written == 0

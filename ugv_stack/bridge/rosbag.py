@@ -242,11 +242,19 @@ class BagRecorder:
     """Write CDR samples as they were on the wire into a new rosbag2 (ROS 2 Jazzy, bag version 9).
 
     Call it as ``recorder(topic, msgtype, t_ns, raw)`` from one thread; ``storage`` is ``"mcap"``
-    or ``"sqlite3"``. ``path`` must not exist yet (rosbag2's rule). :meth:`close` finishes the
-    bag (its metadata.yaml); a bag left unclosed by a crash is not readable.
+    or ``"sqlite3"``. ``path`` must not exist yet (rosbag2's rule). The writing happens on a
+    thread of its own, in call order, so a slow disk does not cost the caller (the control
+    loop) time; past ``queue_max`` waiting samples a call drops its sample (counted in
+    ``dropped``). Once a write has failed (a full disk), calls raise OSError with the reason,
+    which the rmw_zenoh bridge takes as the end of the recording. :meth:`close` writes what is
+    queued and finishes the bag (its metadata.yaml); a bag left unclosed by a crash is not
+    readable.
     """
 
-    def __init__(self, path: str | Path, storage: str = "mcap") -> None:
+    def __init__(self, path: str | Path, storage: str = "mcap", queue_max: int = 4096) -> None:
+        import queue
+        import threading
+
         from rosbags.rosbag2 import StoragePlugin, Writer
 
         self.path = Path(path)
@@ -262,18 +270,46 @@ class BagRecorder:
         except Exception as e:  # noqa: BLE001 - rosbags raises its own types for bad paths
             raise UserError(f"{self.path}: cannot write a rosbag2 ({_detail(e)})") from None
         self._conns: dict[str, Any] = {}
-        self.written = 0
+        self.written = 0  # samples in the bag
+        self.dropped = 0  # samples not queued: the writer was behind by queue_max
+        self.error = ""  # why writing stopped (empty while it works)
+        self._queue: queue.Queue = queue.Queue(maxsize=queue_max)
+        self._full = queue.Full
+        self._thread = threading.Thread(target=self._write_all, name="bag-recorder", daemon=True)
+        self._thread.start()
 
     def __call__(self, topic: str, msgtype: str, t_ns: int, raw: bytes) -> None:
-        conn = self._conns.get(topic)
-        if conn is None:
-            conn = self._conns[topic] = self._writer.add_connection(
-                topic, msgtype, typestore=self._store
-            )
-        self._writer.write(conn, int(t_ns), bytes(raw))
-        self.written += 1
+        if self.error:
+            raise OSError(f"recording {self.path} stopped: {self.error}")
+        try:
+            self._queue.put_nowait((topic, msgtype, int(t_ns), bytes(raw)))
+        except self._full:
+            self.dropped += 1
+
+    def _write_all(self) -> None:
+        while True:
+            item = self._queue.get()
+            if item is None:
+                return
+            if self.error:
+                continue  # a write failed: keep emptying the queue, write nothing more
+            topic, msgtype, t_ns, raw = item
+            try:
+                conn = self._conns.get(topic)
+                if conn is None:
+                    conn = self._conns[topic] = self._writer.add_connection(
+                        topic, msgtype, typestore=self._store
+                    )
+                self._writer.write(conn, t_ns, raw)
+                self.written += 1
+            except Exception as e:  # noqa: BLE001 - reported through the next call
+                self.error = f"{type(e).__name__}: {e}"
 
     def close(self) -> None:
-        if self._writer is not None:
-            self._writer.close()
-            self._writer = None
+        """Write what is queued, then finish the bag."""
+        if self._writer is None:
+            return
+        self._queue.put(None)
+        self._thread.join()
+        writer, self._writer = self._writer, None
+        writer.close()
