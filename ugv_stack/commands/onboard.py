@@ -380,6 +380,7 @@ def _run(a: argparse.Namespace) -> int:
                 extra["ros"]["recorded"] = {
                     "bag": str(a.record),
                     "samples": bridge.recorder.written,
+                    "dropped": bridge.recorder.dropped,
                 }
         handle.close()
         if a.out and a.ros:
