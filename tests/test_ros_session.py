@@ -231,3 +231,10 @@ def test_the_recorder_writes_in_order_on_its_own_thread_and_reports_a_failed_wri
         rec("/imu", "sensor_msgs/msg/Imu", 2, raw)
     rec.close()
     assert rec.written == 0
+
+
+def test_a_recording_from_before_the_creep_phase_replays_without_it():
+    from ugv_stack.bridge.replay import _config_from
+
+    assert _config_from({"use_supervisor": True}).recovery_creep_mps == 0.0
+    assert _config_from({"recovery_creep_mps": 0.08}).recovery_creep_mps == 0.08

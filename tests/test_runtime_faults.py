@@ -250,8 +250,44 @@ def test_odometry_restarting_at_its_origin_keeps_the_field_pose():
     assert (after.x, after.y, after.yaw) == pytest.approx(
         (before.x, before.y, before.yaw), abs=0.02
     )
+    # A robot that had only turned (odom 0.05 m from its origin, heading 1.5 rad) whose
+    # odometry restarts: the heading jump alone is a restart too.
+    rt2 = Runtime(HeadingPolicy(), load_field(DEMO_FIELD), RuntimeConfig(localise=False))
+    rt2.map_from_odom = Pose2D(1.05, 2.0, 0.0)
+    for _ in range(20):
+        t += 0.05
+        rt2.handle(Odometry(Header(t, "odom"), Pose2D(0.05, 0.0, 1.5), 0.0, 0.0))
+    turned = rt2._to_map(rt2.ekf.pose())
+    for _ in range(10):
+        t += 0.05
+        rt2.handle(Odometry(Header(t, "odom"), Pose2D(0.0, 0.0, 0.0), 0.0, 0.0))
+    assert rt2.odometry_restarts == 1
+    back = rt2._to_map(rt2.ekf.pose())
+    assert (back.x, back.y, back.yaw) == pytest.approx((turned.x, turned.y, turned.yaw), abs=0.02)
     # A re-initialisation elsewhere (not at the origin) is left to the odometry.
     for _ in range(10):
         t += 0.05
         rt.handle(Odometry(Header(t, "odom"), Pose2D(2.0, 2.0, 0.0), 0.0, 0.0))
     assert rt.ekf.counters.resets == 3 and rt.odometry_restarts == 1
+
+
+def test_a_recovery_creep_waits_while_the_runtime_yields_at_a_walkway():
+    """The creep drives forward; yielding before a walkway (a person about to cross) holds
+    it. Backing up and turning still run (they do not enter the walkway)."""
+    rt = Runtime(HeadingPolicy(), OPEN_FIELD, RuntimeConfig(), clock=FakeClock())
+    f = Feeder(rt)
+    f.warmup()
+    rt.set_goal(Goal("g", 4.0, 1.5, "x"), f.t)
+    f.tick()
+    g = rt.goal
+    rt._must_yield = lambda *a: True  # a person about to cross the walkway ahead
+    g.recovery, g.recovery_again = ("creep", f.t + 2.0), True
+    out = f.tick()
+    assert out.policy_cmd.v == 0.0 and g.recovery is not None and g.recovery[0] == "creep"
+    g.recovery = ("backup", f.t + 2.0)
+    out = f.tick()
+    assert out.policy_cmd.v < 0.0  # backing up is not held
+    rt._must_yield = lambda *a: False
+    g.recovery = ("creep", f.t + 2.0)
+    out = f.tick()
+    assert out.policy_cmd.v == pytest.approx(rt.cfg.recovery_creep_mps)

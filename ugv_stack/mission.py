@@ -26,7 +26,8 @@ def goal_outcome(statuses: list[GoalStatus]) -> str | None:
 
 
 class GoalSession:
-    """``goal``, :meth:`set_goal` and :meth:`cancel` over a runtime; see the module docstring."""
+    """``goal``, :meth:`set_goal` and :meth:`cancel` over a runtime; see the module docstring.
+    A subclass calls :meth:`_init_goals` in its ``__init__``."""
 
     _goal: Goal | None = None
     _goal_t0: float = 0.0

@@ -200,7 +200,7 @@ class Runtime:
         )
         self.grid: Grid = self.planner.grid
         self.yields = 0  # ticks spent yielding at a walkway
-        self.recoveries = 0  # recovery manoeuvres (back up, turn) started
+        self.recoveries = 0  # recovery manoeuvres (back up, turn, maybe creep) started
         self.evasions = 0  # ticks spent evading a person (supervisor ``evade`` rule)
         self._evading: int | None = None  # index of last tick's evasive command
         # Where each evasion candidate takes the robot at the ranking times, in the robot frame
@@ -256,16 +256,18 @@ class Runtime:
         self._sense_us[key] = self._sense_us.get(key, 0.0) + dt_us
 
     def _odometry_restarted(self, before: Pose2D) -> None:
-        """The EKF re-initialised on odometry far from its last pose. When that odometry is back
-        at its origin (turtlebot3_node restarted under the runtime and reset its odometry), the
-        robot has not moved: keep its field pose by re-anchoring ``map -> odom`` at it, instead
-        of jumping to wherever the old anchor puts the new origin. Any other re-initialisation
-        (the filter's own divergence) is left to the odometry."""
+        """The EKF re-initialised (odometry that kept failing its gate, a clock jump, or a gap
+        of more than a second). When the new odometry is back at its origin while the last pose
+        was not (turtlebot3_node restarted under the runtime and reset its odometry), the robot
+        has not moved: keep its field pose by re-anchoring ``map -> odom`` at it, instead of
+        jumping to wherever the old anchor puts the new origin. Any other re-initialisation is
+        left to the odometry."""
         after = self.ekf.pose()
         if after is None:
             return
         at_origin = math.hypot(after.x, after.y) < ODOM_ORIGIN_M and abs(after.yaw) < 0.05
-        if at_origin and math.hypot(before.x, before.y) > 2 * ODOM_ORIGIN_M:
+        moved = math.hypot(before.x, before.y) > 2 * ODOM_ORIGIN_M or abs(before.yaw) > 0.1
+        if at_origin and moved:  # a jump in position or in heading back to the origin
             self.map_from_odom = anchor(self._to_map(before), after)
             self._pending_match = None  # taken in the old odometry frame
             self.odometry_restarts += 1
@@ -375,9 +377,10 @@ class Runtime:
         """Nav2-style recovery when obstacle rules keep the robot stopped: back up, then turn in
         place towards the path 0.3 m ahead. When the robot is blocked again where the last
         recovery started (within RECOVERY_AGAIN_M), the policy's own command is what keeps
-        being refused (close to a plant the shipped policy may turn into it): after the turn it
-        then creeps along the path, steered at that point, before the policy drives again. The
-        supervisor shields every phase."""
+        being refused (close to a plant the shipped policy may turn into it): if the turn ends
+        facing the path, the robot then creeps along it, steered at that point, before the
+        policy drives again (not while yielding at a walkway). The supervisor shields every
+        phase."""
         if g.recovery is None:
             return None
         cfg = self.cfg
@@ -595,12 +598,13 @@ class Runtime:
             v, w = self._call_policy(obs)
             if abs(v) < self.cfg.v_deadband_mps:
                 v = 0.0
-            if self._must_yield(pose, g, tracks, now):
+            yielding = self._must_yield(pose, g, tracks, now)
+            if yielding:
                 self.yields += 1
                 v, w = 0.0, 0.0
             rec = self._recovery_cmd(g, pose, now)
-            if rec is not None:
-                v, w = rec
+            if rec is not None and not (yielding and rec[0] > 0.0):
+                v, w = rec  # backing up or turning; a creep forward waits while yielding
             policy_cmd = Twist(v, w, now)
             stages["policy_us"] = (self.clock() - t) * 1e6
         t = self.clock()

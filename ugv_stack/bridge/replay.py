@@ -51,6 +51,8 @@ def _config_from(recorded: dict) -> RuntimeConfig:
     """The RuntimeConfig a session recorded (JSON lists back to tuples; unknown keys dropped)."""
     defaults = RuntimeConfig()
     kw = {}
+    if "recovery_creep_mps" not in recorded:  # recorded before the creep phase existed
+        kw["recovery_creep_mps"] = 0.0
     for f in fields(RuntimeConfig):
         if f.name in recorded:
             v = recorded[f.name]

@@ -162,6 +162,7 @@ def _open_ros(a: argparse.Namespace, stop: threading.Event):
             return make_config(config_file=a.ros_config, connect=a.ros_connect or ())
         return make_config(mode="client", connect=_ros_endpoints(a), listen=[])
 
+    conf()  # a bad config file is an error now, not a wait for a router that never answers
     # The robot's router may come up after the service (boot order): wait for it, saying so.
     waited = False
     while True:
@@ -298,8 +299,7 @@ def _run(a: argparse.Namespace) -> int:
             )
     except BaseException:
         if bridge is not None:
-            bridge.close()
-            ros_session.close()
+            _close_robot(None, bridge, ros_session)  # the recording too
         handle.close()
         raise
     queue = handle.queue
@@ -313,8 +313,10 @@ def _run(a: argparse.Namespace) -> int:
             # has anchored the map, and odometry is fresh); until then it stays as it is in the
             # queue: active (to resume) or queued.
             if resumed is not None and session.ready():
-                print(json.dumps({"event": "resume", "goal_id": resumed.goal_id}), flush=True)
-                _start_goal(session, queue, resumed)
+                rec = queue.get(resumed.goal_id)  # cancelled while the robot was not ready?
+                if rec is not None and rec.state == "active":
+                    print(json.dumps({"event": "resume", "goal_id": resumed.goal_id}), flush=True)
+                    _start_goal(session, queue, resumed)
                 resumed = None
             elif g is None and resumed is None and session.ready():
                 nxt = queue.next_goal(time.time())
