@@ -181,13 +181,16 @@ def test_the_onboard_service_drives_a_ros_robot_with_goals_from_the_ground_stati
     assert stopped["ros"]["recorded"]["samples"] == sum(n.values())
     # ... and it replays through the runtime tick for tick (the HIL regression check).
     rep = subprocess.run(
-        [*cli, "replay", str(tmp_path / "bag"), "--json", "--expect-identical"],
+        [*cli, "replay", str(tmp_path / "bag"), "--json", "--expect-identical",
+         "--out", str(tmp_path / "replay")],
         capture_output=True, text=True, timeout=120,
     )  # fmt: skip
     assert rep.returncode == 0, rep.stdout + rep.stderr
     summary = json.loads(rep.stdout)
     assert summary["identical"] and summary["ticks"] == stopped["ros"]["published"] - 3
     assert any(state == "sprayed" for _, state, _ in summary["statuses"])
+    assert (tmp_path / "replay" / "replay.png").stat().st_size > 10_000
+    assert json.loads((tmp_path / "replay" / "replay.json").read_text())["identical"]
 
 
 def test_a_recording_goes_to_a_new_folder_only(tmp_path):
