@@ -83,9 +83,17 @@ def _yaw(q: Any) -> float:
     return math.atan2(2.0 * (q.w * q.z + q.x * q.y), 1.0 - 2.0 * (q.y * q.y + q.z * q.z))
 
 
+_IX: dict[
+    tuple[int, ...], tuple
+] = {}  # (i, j, k) -> the np.ix_ index of that 3x3 block, built once (np.ix_ costs ~30 us)
+
+
 def _cov3(c: Any, idx: tuple[int, int, int]) -> np.ndarray | None:
-    m = np.asarray(c, dtype=np.float64).reshape(6, 6)[np.ix_(idx, idx)]
-    return None if not np.any(m) else m
+    ix = _IX.get(idx)
+    if ix is None:
+        ix = _IX[idx] = np.ix_(idx, idx)
+    m = np.asarray(c, dtype=np.float64).reshape(6, 6)[ix]
+    return None if not m.any() else m
 
 
 def convert(msgtype: str, m: Any, t_bag: float) -> tuple[float, Scan | Odometry | Imu | Twist]:
