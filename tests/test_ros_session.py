@@ -241,3 +241,33 @@ def test_a_recording_from_before_the_creep_phase_replays_without_it():
 
     assert _config_from({"use_supervisor": True}).recovery_creep_mps == 0.0
     assert _config_from({"recovery_creep_mps": 0.08}).recovery_creep_mps == 0.08
+
+
+def test_goals_wait_while_the_scans_do_not_match_the_map_at_the_given_start():
+    """A wrong --start (0.4 m off, between two rows) anchors the map wrongly: the scan-to-map
+    match never pairs enough returns, so the session is not ready and says why; at the right
+    start it is ready within a few scans."""
+    from sim.ros_robot import SimRosRobot
+
+    fm = load_field(DEMO_FIELD)
+    port = free_port()
+    robot_session = open_session(make_config(listen=[f"tcp/127.0.0.1:{port}"]))
+    onboard_session = open_session(make_config(connect=[f"tcp/127.0.0.1:{port}"]))
+    robot = SimRosRobot(robot_session, fm, start=START, mode="static").start()
+    try:
+        for given, expect_ready in ((Pose2D(1.1, 2.4, 0.0), False), (START, True)):
+            bridge = RmwZenohBridge(onboard_session)
+            session = RosSession(fm, OnnxPolicy(), bridge, start=given)
+            deadline = time.monotonic() + 6.0
+            while time.monotonic() < deadline and not session.ready():
+                session.step()
+                time.sleep(0.1)
+            assert session.anchored
+            assert session.ready() == expect_ready, session.not_ready_reason()
+            if not expect_ready:
+                assert "do not match the field map" in session.not_ready_reason()
+            bridge.close()
+    finally:
+        robot.stop()
+        onboard_session.close()
+        robot_session.close()

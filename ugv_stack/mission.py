@@ -45,6 +45,10 @@ class GoalSession:
         """Whether a goal may start now (a robot whose state is not known yet: not)."""
         return True
 
+    def not_ready_reason(self) -> str:
+        """Why :meth:`ready` is False ("" when it is True)."""
+        return ""
+
     def set_goal(self, goal: Goal) -> list[GoalStatus]:
         """Start ``goal``; returns the runtime's status changes (``active`` or ``failed``)."""
         self._goal, self._goal_t0, self._goal_path = goal, self.goal_clock(), 0.0

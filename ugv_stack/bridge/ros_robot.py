@@ -123,8 +123,23 @@ class RosSession(GoalSession):
             self._note({"event": "anchor", "map_from_odom": [mo.x, mo.y, mo.yaw]})
 
     def ready(self) -> bool:
-        """Whether a goal may start: the map is anchored and odometry is fresh."""
-        return self.anchored and self.runtime._odom_fresh(self.now)
+        """Whether a goal may start: the map is anchored, odometry is fresh and (with the
+        scan-to-map localisation on) a scan has matched the field map at the anchored pose."""
+        return not self.not_ready_reason()
+
+    def not_ready_reason(self) -> str:
+        """Why a goal may not start yet ("" when it may)."""
+        if not self.anchored:
+            return "no odometry from the robot yet"
+        if not self.runtime._odom_fresh(self.now):
+            return "the robot's odometry is stale"
+        if self.runtime.matcher is not None and self.runtime.map_corrections == 0:
+            s = self.start
+            return (
+                f"the scans do not match the field map at --start ({s.x:g}, {s.y:g}, "
+                f"{s.yaw:g}): is that where the robot stands, on this field?"
+            )
+        return ""
 
     def note_session(self, field_path, model_path) -> None:
         """Record what a replay needs to reproduce this session: the field, the model and the

@@ -100,6 +100,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 ROS_ROUTER = "tcp/127.0.0.1:7447"  # rmw_zenohd's default listener on the robot
 ROUTER_RETRY_S = 1.0  # between attempts to reach the robot's router [s]
+NOT_READY_WARN_S = 5.0  # say why goals wait once the robot has not been ready this long [s]
 MAX_STAMP_LAG_S = 0.2  # a larger lag between the robot's stamps and this clock gets a warning
 CONTROL_PERIOD_S = 0.1  # the runtime's tick [s]
 
@@ -304,7 +305,8 @@ def _run(a: argparse.Namespace) -> int:
         raise
     queue = handle.queue
     resumed = queue.active()
-    warned_lag = warned_tap = False
+    warned_lag = warned_tap = warned_wait = False
+    waiting_since: float | None = None
     try:
         while not stop.is_set():
             t_tick = time.perf_counter()
@@ -312,6 +314,18 @@ def _run(a: argparse.Namespace) -> int:
             # A goal starts only once the robot's state is known (on ROS: the first odometry
             # has anchored the map, and odometry is fresh); until then it stays as it is in the
             # queue: active (to resume) or queued.
+            if not session.ready():
+                if waiting_since is None:
+                    waiting_since = time.monotonic()
+                elif not warned_wait and time.monotonic() - waiting_since > NOT_READY_WARN_S:
+                    warned_wait = True
+                    print(
+                        f"ugv-stack: goals wait: {session.not_ready_reason()}",
+                        file=sys.stderr,
+                        flush=True,
+                    )
+            else:
+                waiting_since = None
             if resumed is not None and session.ready():
                 rec = queue.get(resumed.goal_id)  # cancelled while the robot was not ready?
                 if rec is not None and rec.state == "active":
