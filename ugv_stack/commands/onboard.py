@@ -105,6 +105,25 @@ MAX_STAMP_LAG_S = 0.2  # a larger lag between the robot's stamps and this clock 
 CONTROL_PERIOD_S = 0.1  # the runtime's tick [s]
 
 
+def field_and_start(a: argparse.Namespace):
+    """(field map, start pose) from ``--field`` and ``--start``: one-line errors for a start
+    outside the field or where the robot does not fit (on a plant, a stone or the fence)."""
+    from ugv_stack.field import DEMO_FIELD, load_field
+    from ugv_stack.goals.reasons import Reject
+    from ugv_stack.goals.schema import check_reachable
+    from ugv_stack.safety.geometry import BURGER_RADIUS_M
+
+    fm = load_field(a.field or DEMO_FIELD)
+    start = _parse_start(a.start)
+    if not fm.inside(start.x, start.y):
+        raise UserError(f"--start: ({start.x}, {start.y}) lies outside the field")
+    try:
+        check_reachable(fm, start.x, start.y, BURGER_RADIUS_M)
+    except Reject as r:
+        raise UserError(f"--start: {r}") from None
+    return fm, start
+
+
 def _parse_start(text: str) -> Pose2D:
     try:
         x, y, yaw = (float(v) for v in text.split(","))
@@ -226,22 +245,11 @@ def _run(a: argparse.Namespace) -> int:
             raise UserError(f"{', '.join(given)}: only with --ros (this run drives --sim)")
     from ugv_stack.bridge.zenoh_session import config_from_args
     from ugv_stack.commands.onboard_link import open_onboard_link
-    from ugv_stack.field import DEMO_FIELD, load_field
+    from ugv_stack.field import DEMO_FIELD
     from ugv_stack.goals.signing import default_key_path
     from ugv_stack.policy.onnx_runner import DEFAULT_MODEL, OnnxPolicy
 
-    fm = load_field(a.field or DEMO_FIELD)
-    start = _parse_start(a.start)
-    if not fm.inside(start.x, start.y):
-        raise UserError(f"--start: ({start.x}, {start.y}) lies outside the field")
-    from ugv_stack.goals.reasons import Reject
-    from ugv_stack.goals.schema import check_reachable
-    from ugv_stack.safety.geometry import BURGER_RADIUS_M
-
-    try:  # the robot must fit where it starts: not on a plant, a stone or the fence
-        check_reachable(fm, start.x, start.y, BURGER_RADIUS_M)
-    except Reject as r:
-        raise UserError(f"--start: {r}") from None
+    fm, start = field_and_start(a)
     if a.out:  # now, not at shutdown: an unwritable folder must not cost the mission's report
         Path(a.out).mkdir(parents=True, exist_ok=True)
     policy = OnnxPolicy(a.model or DEFAULT_MODEL)

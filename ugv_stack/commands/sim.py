@@ -60,21 +60,9 @@ def _ros_robot(a: argparse.Namespace) -> int:
     import threading
 
     from ugv_stack.bridge.zenoh_session import make_config, open_session
-    from ugv_stack.commands.onboard import _parse_start
-    from ugv_stack.field import DEMO_FIELD, load_field
+    from ugv_stack.commands.onboard import field_and_start
 
-    fm = load_field(a.field or DEMO_FIELD)
-    start = _parse_start(a.start)
-    if not fm.inside(start.x, start.y):
-        raise UserError(f"--start: ({start.x}, {start.y}) lies outside the field")
-    from ugv_stack.goals.reasons import Reject
-    from ugv_stack.goals.schema import check_reachable
-    from ugv_stack.safety.geometry import BURGER_RADIUS_M
-
-    try:  # the robot must fit where it starts: not on a plant, a stone or the fence
-        check_reachable(fm, start.x, start.y, BURGER_RADIUS_M)
-    except Reject as r:
-        raise UserError(f"--start: {r}") from None
+    fm, start = field_and_start(a)
     from sim.ros_robot import SimRosRobot
 
     listen = a.listen or ["tcp/127.0.0.1:7447"]
