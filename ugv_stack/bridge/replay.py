@@ -19,7 +19,7 @@ from __future__ import annotations
 import hashlib
 import json
 import math
-from dataclasses import dataclass, field, fields
+from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 
 from ugv_stack.bridge.rmw_zenoh import EVENT_TOPIC, RosCodec
@@ -62,6 +62,25 @@ def _config_from(recorded: dict) -> RuntimeConfig:
 
 def _sha256(path) -> str:
     return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+
+
+def session_event(field_path, model_path, start: Pose2D, config: RuntimeConfig) -> dict:
+    """The ``session`` event a recording starts with: what :func:`replay_bag` needs to run the
+    session again (the field and the model, with their SHA-256, the start and the runtime's
+    configuration)."""
+    return {
+        "event": "session",
+        "field": str(field_path),
+        "field_sha256": _sha256(field_path),
+        "model": str(model_path),
+        "model_sha256": _sha256(model_path),
+        "start": [start.x, start.y, start.yaw],
+        "config": asdict(config),
+    }
+
+
+def _rows(statuses) -> list[tuple[str, str, str]]:
+    return [(s.goal_id, s.state, s.reason or "") for s in statuses]
 
 
 def replay_bag(
@@ -127,20 +146,18 @@ def replay_bag(
                         continue
                     done = _apply_event(runtime(), ev, res)
                 elif conn.id == cmd_conn.id:
-                    m = reader.deserialize(raw, conn.msgtype)
-                    tw = getattr(m, "twist", m)
-                    now = t_ns * 1e-9
-                    if hasattr(m, "header"):
-                        now = m.header.stamp.sec + m.header.stamp.nanosec * 1e-9
+                    # TwistStamped: the tick's time is its stamp; Twist: the send time.
+                    cmd = codec.decode(conn.msgtype, bytes(raw), t_ns * 1e-9)
+                    now = cmd.stamp
                     r = runtime()
                     for msg in pending:
                         r.handle(msg)
                     pending.clear()
                     out = r.tick(now)
                     res.ticks += 1
-                    res.recorded.append((now, float(tw.linear.x), float(tw.angular.z)))
+                    res.recorded.append((now, cmd.v, cmd.w))
                     res.replayed.append((now, out.cmd.v, out.cmd.w))
-                    res.statuses += [(s.goal_id, s.state, s.reason or "") for s in out.statuses]
+                    res.statuses += _rows(out.statuses)
                 elif conn.msgtype in SENSOR_TYPES:
                     try:
                         pending.append(codec.decode(conn.msgtype, bytes(raw), t_ns * 1e-9))
@@ -165,11 +182,9 @@ def _apply_event(rt: Runtime, ev: dict, res: ReplayResult) -> bool:
         rt.map_from_odom = Pose2D(x, y, yaw)
     elif kind == "goal":
         g = ev.get("goal")
-        statuses = rt.set_goal(None if g is None else Goal(**g), float(ev["now"]))
-        res.statuses += [(s.goal_id, s.state, s.reason or "") for s in statuses]
+        res.statuses += _rows(rt.set_goal(None if g is None else Goal(**g), float(ev["now"])))
     elif kind == "cancel":
-        statuses = rt.cancel(str(ev["goal_id"]), float(ev["now"]))
-        res.statuses += [(s.goal_id, s.state, s.reason or "") for s in statuses]
+        res.statuses += _rows(rt.cancel(str(ev["goal_id"]), float(ev["now"])))
     elif kind == "shutdown":
         return True
     return False

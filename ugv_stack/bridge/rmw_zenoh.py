@@ -44,7 +44,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ugv_stack.bridge.rosbag import convert
+from ugv_stack.bridge.rosbag import _typestore, convert
 from ugv_stack.messages import Imu, Odometry, Scan, Twist
 
 # RIHS01 type hashes (REP-2016) of ROS 2 Jazzy's messages, as rmw_zenoh puts them in the key.
@@ -202,18 +202,12 @@ def ros_time(t: float) -> float:
     return q
 
 
-def _typestore():
-    from rosbags.typesys import Stores, get_typestore
-
-    return get_typestore(Stores.ROS2_JAZZY)
-
-
 class RosCodec:
     """CDR of the robot's messages (ROS 2 Jazzy) to and from :mod:`ugv_stack.messages`: what a
     robot-side emulator or a recorder needs; decoding uses the bag replay's conversion."""
 
     def __init__(self) -> None:
-        self.store = _typestore()
+        self.store = _typestore("jazzy")
         self.T = self.store.types
 
     def _time(self, t: float):
@@ -466,8 +460,7 @@ class RmwZenohBridge:
     def note(self, text: str, topic: str = EVENT_TOPIC) -> None:
         """Give the tap an event of the session (a JSON line as std_msgs/String); not sent."""
         if self.tap is not None:
-            msg = self.codec.T["std_msgs/msg/String"](text)
-            raw = bytes(self.codec.store.serialize_cdr(msg, "std_msgs/msg/String"))
+            raw = self.codec._ser(self.codec.T["std_msgs/msg/String"](text), "std_msgs/msg/String")
             self._to_tap(topic, "std_msgs/msg/String", self._tap_ns(), raw)
 
     def stamp_lag_s(self) -> float | None:

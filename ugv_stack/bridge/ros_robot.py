@@ -16,13 +16,11 @@ keeps it right.
 
 from __future__ import annotations
 
-import hashlib
 import json
 import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
-from pathlib import Path
 
 import numpy as np
 
@@ -33,11 +31,8 @@ from ugv_stack.mission import GoalSession, goal_outcome
 from ugv_stack.perception.localise import anchor
 from ugv_stack.runtime import Runtime, RuntimeConfig, TickOutput
 
-
-def map_from_odom(start: Pose2D, odom: Pose2D) -> Pose2D:
-    """The ``map -> odom`` transform that puts the odometry pose ``odom`` at field pose
-    ``start``: M with M * odom = start."""
-    return anchor(start, odom)
+# The map -> odom transform that puts an odometry pose at the start pose (M * odom = start).
+map_from_odom = anchor
 
 
 @dataclass
@@ -142,24 +137,11 @@ class RosSession(GoalSession):
         return ""
 
     def note_session(self, field_path, model_path) -> None:
-        """Record what a replay needs to reproduce this session: the field, the model and the
-        runtime's configuration (with their SHA-256)."""
-        from dataclasses import asdict
+        """Record what a replay needs to reproduce this session (the replay's ``session``
+        event: the field, the model and the runtime's configuration)."""
+        from ugv_stack.bridge.replay import session_event
 
-        def sha(p) -> str:
-            return hashlib.sha256(Path(p).read_bytes()).hexdigest()
-
-        self._note(
-            {
-                "event": "session",
-                "field": str(field_path),
-                "field_sha256": sha(field_path),
-                "model": str(model_path),
-                "model_sha256": sha(model_path),
-                "start": [self.start.x, self.start.y, self.start.yaw],
-                "config": asdict(self.runtime.cfg),
-            }
-        )
+        self._note(session_event(field_path, model_path, self.start, self.runtime.cfg))
 
     def _note(self, event: dict) -> None:
         """Session events into the bridge's recording (if it has one)."""

@@ -83,9 +83,8 @@ def _yaw(q: Any) -> float:
     return math.atan2(2.0 * (q.w * q.z + q.x * q.y), 1.0 - 2.0 * (q.y * q.y + q.z * q.z))
 
 
-_IX: dict[
-    tuple[int, ...], tuple
-] = {}  # (i, j, k) -> the np.ix_ index of that 3x3 block, built once (np.ix_ costs ~30 us)
+# (i, j, k) -> the np.ix_ index of that 3x3 block, built once (np.ix_ costs about 30 us).
+_IX: dict[tuple[int, ...], tuple] = {}
 
 
 def _cov3(c: Any, idx: tuple[int, int, int]) -> np.ndarray | None:

@@ -154,9 +154,11 @@ def _layout(idx: tuple[int, ...]) -> tuple[np.ndarray, np.ndarray, int, float]:
     )
 
 
-# The measurement layouts, filled on first use (odometry pose and/or twist, IMU yaw rate).
-_LAYOUTS: dict[tuple[int, ...], tuple[np.ndarray, np.ndarray, int, float]] = {}
-_SEL = {k: _layout(k)[0] for k in ((X, Y, YAW, V, W), (X, Y, YAW), (V, W), (W,))}
+# The measurement layouts in use (odometry pose and/or twist, IMU yaw rate); others are added on
+# first use.
+_LAYOUTS: dict[tuple[int, ...], tuple[np.ndarray, np.ndarray, int, float]] = {
+    k: _layout(k) for k in ((X, Y, YAW, V, W), (X, Y, YAW), (V, W), (W,))
+}
 
 
 def _wrap(a: float) -> float:
@@ -241,7 +243,7 @@ class OdomEKF:
             self.counters.invalid += 1
             return False
         idx = self._idx
-        z = full[_SEL[idx]]
+        z = full[_LAYOUTS[idx][0]]
         if not (math.isfinite(t) and math.isfinite(float(z.sum()))):
             self.counters.invalid += 1
             return False
