@@ -146,6 +146,8 @@ def test_run_needs_exactly_one_robot_and_keeps_the_ros_routers_port_free(tmp_pat
     assert not (tmp_path / "q.db").exists()  # no work started
     assert main([*argv, "--sim", "--record", str(tmp_path / "bag")]) == 2
     one_line_error(capsys, "--record", "only with --ros")
+    assert main([*argv, "--sim", "--domain", "0"]) == 2
+    one_line_error(capsys, "--domain", "only with --ros")
     ros = [*argv, "--ros", "--listen", "tcp/127.0.0.1:7448"]
     assert main([*ros, "--namespace", "farm/a*"]) == 2
     one_line_error(capsys, "--namespace", "'a*'")

@@ -233,7 +233,7 @@ def _run(a: argparse.Namespace) -> int:
             flag
             for flag, v in (
                 ("--ros-connect", a.ros_connect),
-                ("--domain", a.domain),
+                ("--domain", a.domain is not None),  # 0 is a domain too
                 ("--namespace", a.namespace),
                 ("--ros-config", a.ros_config),
                 ("--record", a.record),
