@@ -91,6 +91,7 @@ ROBOT_TOPICS = (
     TopicSpec("/imu", "sensor_msgs/msg/Imu"),
 )
 CMD_TOPIC = TopicSpec("/cmd_vel", "geometry_msgs/msg/TwistStamped")
+CMD_TYPES = {"stamped": CMD_TOPIC.msgtype, "plain": "geometry_msgs/msg/Twist"}  # --cmd-type
 
 
 _ROS_TOKEN = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")

@@ -166,7 +166,7 @@ def _open_ros(a: argparse.Namespace, stop: threading.Event):
     ``stop`` is set before it does."""
     import os
 
-    from ugv_stack.bridge.rmw_zenoh import CMD_TOPIC, RmwZenohBridge, TopicSpec
+    from ugv_stack.bridge.rmw_zenoh import CMD_TYPES, RmwZenohBridge, TopicSpec
     from ugv_stack.bridge.zenoh_session import make_config, open_session
 
     domain = a.domain
@@ -175,7 +175,7 @@ def _open_ros(a: argparse.Namespace, stop: threading.Event):
         if not env.isdigit():
             raise UserError(f"ROS_DOMAIN_ID: expected a number, got {env!r}")
         domain = int(env)
-    cmd_type = CMD_TOPIC.msgtype if a.cmd_type == "stamped" else "geometry_msgs/msg/Twist"
+    cmd_type = CMD_TYPES[a.cmd_type]
 
     def conf():
         if a.ros_config is not None:

@@ -59,6 +59,7 @@ def _ros_robot(a: argparse.Namespace) -> int:
     import signal
     import threading
 
+    from ugv_stack.bridge.rmw_zenoh import CMD_TYPES
     from ugv_stack.bridge.zenoh_session import make_config, open_session
     from ugv_stack.commands.onboard import field_and_start
 
@@ -70,7 +71,7 @@ def _ros_robot(a: argparse.Namespace) -> int:
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
     session = open_session(make_config(mode="peer", listen=listen))
-    cmd = "geometry_msgs/msg/" + ("TwistStamped" if a.cmd_type == "stamped" else "Twist")
+    cmd = CMD_TYPES[a.cmd_type]
     robot = SimRosRobot(
         session, fm, start=start, seed=a.seed, mode=a.mode, domain=a.domain, cmd_type=cmd
     )
