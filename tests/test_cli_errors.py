@@ -154,6 +154,19 @@ def test_run_needs_exactly_one_robot_and_keeps_the_ros_routers_port_free(tmp_pat
     assert not (tmp_path / "bag").exists() and not (tmp_path / "q.db").exists()
 
 
+def test_watchdog_names_a_bad_namespace_timeout_or_config_before_waiting_for_a_router(
+    tmp_path, capsys
+):
+    assert main(["watchdog", "--namespace", "farm/a*"]) == 2
+    one_line_error(capsys, "--namespace", "'a*'")
+    with pytest.raises(SystemExit) as e:
+        main(["watchdog", "--timeout", "0"])
+    assert e.value.code == 2
+    one_line_error(capsys, "--timeout", "positive")
+    assert main(["watchdog", "--ros-config", str(tmp_path / "none.json5")]) == 2
+    one_line_error(capsys, "none.json5", "not found")
+
+
 def test_demo_status_says_whether_the_job_was_done_safely():
     ok = {"plant_contacts": 0, "person_contacts_while_moving": 0, "gave_up": False}
     assert demo_status(ok) == 0

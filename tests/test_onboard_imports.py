@@ -25,10 +25,12 @@ ONBOARD = [
     "ugv_stack.bridge.rmw_zenoh",
     "ugv_stack.bridge.ros_robot",
     "ugv_stack.bridge.replay",
+    "ugv_stack.bridge.cmd_watchdog",
     "ugv_stack.commands.replay",
     "ugv_stack.commands.onboard",
     "ugv_stack.commands.onboard_link",
     "ugv_stack.commands.ground",
+    "ugv_stack.commands.watchdog",
 ]
 
 

@@ -27,6 +27,7 @@ COMMANDS = {
     "link": "ugv_stack.commands.onboard_link",
     "field": "ugv_stack.commands.field",
     "replay": "ugv_stack.commands.replay",
+    "watchdog": "ugv_stack.commands.watchdog",
 }
 # ``ugv-stack bench NAME``: name -> module with register(subparsers).
 BENCHES = {

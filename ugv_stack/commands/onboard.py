@@ -161,29 +161,31 @@ def _ros_endpoints(a: argparse.Namespace) -> list[str]:
     return ros
 
 
-def _open_ros(a: argparse.Namespace, stop: threading.Event):
-    """(zenoh session, bridge) to the ROS 2 robot, once its router answers; (None, None) when
-    ``stop`` is set before it does."""
+def ros_domain(domain: int | None) -> int:
+    """``--domain``, else ``$ROS_DOMAIN_ID``, else 0."""
     import os
 
-    from ugv_stack.bridge.rmw_zenoh import CMD_TYPES, RmwZenohBridge, TopicSpec
-    from ugv_stack.bridge.zenoh_session import make_config, open_session
+    if domain is not None:
+        return domain
+    env = os.environ.get("ROS_DOMAIN_ID", "0") or "0"
+    if not env.isdigit():
+        raise UserError(f"ROS_DOMAIN_ID: expected a number, got {env!r}")
+    return int(env)
 
-    domain = a.domain
-    if domain is None:
-        env = os.environ.get("ROS_DOMAIN_ID", "0") or "0"
-        if not env.isdigit():
-            raise UserError(f"ROS_DOMAIN_ID: expected a number, got {env!r}")
-        domain = int(env)
-    cmd_type = CMD_TYPES[a.cmd_type]
+
+def connect_router(a: argparse.Namespace, endpoints: list[str], stop: threading.Event):
+    """A client session to the robot's zenoh router (``--ros-config`` if given, its endpoints
+    overridden by ``--ros-connect``), waiting for the router while it is not up yet (boot
+    order) and saying so once; None when ``stop`` is set first. A bad config file is an error
+    at once, not a wait for a router that never answers."""
+    from ugv_stack.bridge.zenoh_session import make_config, open_session
 
     def conf():
         if a.ros_config is not None:
             return make_config(config_file=a.ros_config, connect=a.ros_connect or ())
-        return make_config(mode="client", connect=_ros_endpoints(a), listen=[])
+        return make_config(mode="client", connect=endpoints, listen=[])
 
-    conf()  # a bad config file is an error now, not a wait for a router that never answers
-    # The robot's router may come up after the service (boot order): wait for it, saying so.
+    conf()
     waited = False
     while True:
         try:
@@ -191,7 +193,7 @@ def _open_ros(a: argparse.Namespace, stop: threading.Event):
             break
         except UserError as e:
             if stop.is_set():
-                return None, None
+                return None
             if not waited:
                 waited = True
                 print(
@@ -200,6 +202,20 @@ def _open_ros(a: argparse.Namespace, stop: threading.Event):
             stop.wait(ROUTER_RETRY_S)
     if waited:
         print("ugv-stack: connected to the robot's router", file=sys.stderr, flush=True)
+    return session
+
+
+def _open_ros(a: argparse.Namespace, stop: threading.Event):
+    """(zenoh session, bridge) to the ROS 2 robot, once its router answers; (None, None) when
+    ``stop`` is set before it does."""
+
+    from ugv_stack.bridge.rmw_zenoh import CMD_TYPES, RmwZenohBridge, TopicSpec
+
+    domain = ros_domain(a.domain)
+    cmd_type = CMD_TYPES[a.cmd_type]
+    session = connect_router(a, _ros_endpoints(a), stop)
+    if session is None:
+        return None, None
     recorder = None
     try:
         if a.record:  # after the session opened: a failed start leaves no half-written bag

@@ -1,0 +1,191 @@
+"""The /cmd_vel watchdog: its pure decision, then real zenoh on 127.0.0.1 with a publisher
+process that is killed (SIGKILL) while the simulated robot drives on its last command."""
+
+from __future__ import annotations
+
+import json
+import math
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+
+import pytest
+from link_support import wait_for
+
+from ugv_stack.bridge.cmd_watchdog import CmdWatchdog, WatchdogCore
+from ugv_stack.bridge.link_process import free_port
+from ugv_stack.bridge.rmw_zenoh import (
+    CMD_TOPIC,
+    GID_LEN,
+    RosCodec,
+    attachment,
+    topic_key,
+)
+from ugv_stack.bridge.zenoh_session import make_config, open_session
+from ugv_stack.messages import Twist
+
+
+# -- the decision -------------------------------------------------------------------------
+def _zeros(core: WatchdogCore, t0: float, t1: float, dt: float = 0.05) -> list[float]:
+    out, t = [], t0
+    while t <= t1 + 1e-9:
+        if core.tick(round(t, 6)):
+            out.append(round(t, 6))
+        t += dt
+    return out
+
+
+def test_quiet_while_commands_come_then_zeros_every_period_for_the_hold():
+    core = WatchdogCore(0.0, timeout_s=0.5, period_s=0.1, hold_s=1.0)
+    for k in range(10):  # a command every 0.1 s up to t = 0.9
+        core.command(0.1 * k, 0.2, 0.0)
+        assert not core.tick(0.1 * k + 0.05)
+    zeros = _zeros(core, 1.0, 4.0)
+    assert zeros[0] == pytest.approx(1.45)  # first tick more than 0.5 s after the last one
+    assert all(b - a == pytest.approx(0.1) for a, b in zip(zeros, zeros[1:], strict=False))
+    assert zeros[-1] < 1.45 + 1.0  # then silent: the base holds zero
+    kinds = [e.kind for e in core.events]
+    assert kinds == ["silence", "held"]
+    assert core.events[0].detail["last_command"] == (0.2, 0.0)
+    assert core.events[0].detail["silent_s"] == pytest.approx(0.55)
+
+
+def test_a_command_ends_the_stop_and_the_next_silence_stops_again():
+    core = WatchdogCore(0.0, timeout_s=0.5, period_s=0.1, hold_s=2.0)
+    assert _zeros(core, 0.0, 0.5) == []  # the start counts as a command
+    assert _zeros(core, 0.55, 0.7)  # nothing came: zeros (the base may have been moving)
+    core.command(0.8, 0.1, 0.3)
+    assert _zeros(core, 0.85, 1.3) == []
+    assert _zeros(core, 1.35, 1.5)
+    assert [e.kind for e in core.events] == ["silence", "resumed", "silence"]
+
+
+@pytest.mark.parametrize("bad", [0.0, -1.0, math.nan, math.inf])
+def test_durations_must_be_positive_and_finite(bad):
+    for name in ("timeout_s", "period_s", "hold_s"):
+        with pytest.raises(ValueError, match=name):
+            WatchdogCore(0.0, **{name: bad})
+
+
+# -- over zenoh -------------------------------------------------------------------------------
+def test_over_zenoh_it_ignores_its_own_zeros_and_a_nan_or_unattached_command():
+    port = free_port()
+    base = open_session(make_config(listen=[f"tcp/127.0.0.1:{port}"]))
+    dog_s = open_session(make_config(connect=[f"tcp/127.0.0.1:{port}"]))
+    key = topic_key(0, "/cmd_vel", CMD_TOPIC.msgtype)
+    got: list[tuple[float, float]] = []
+    codec = RosCodec()
+    sub = base.declare_subscriber(
+        key, lambda s: got.append(codec.decode(CMD_TOPIC.msgtype, s.payload.to_bytes(), 0.0))
+    )
+    pub = base.declare_publisher(key)
+    dog = CmdWatchdog(dog_s, timeout_s=0.6, hold_s=0.5)
+    try:
+        time.sleep(0.3)  # the sessions meet (within the timeout, which counts from the start)
+        gid = bytes(GID_LEN)
+        for seq in range(1, 9):  # a publisher at 10 Hz for 0.8 s
+            pub.put(
+                codec.twist(Twist(0.2, 0.0, time.time()), CMD_TOPIC.msgtype),
+                attachment=attachment(seq, time.time_ns(), gid),
+            )
+            dog.step()
+            time.sleep(0.1)
+        assert dog.counters.zeros == 0
+        assert wait_for(lambda: dog.counters.commands == 8, 2.0)
+        # A NaN command and one without an attachment do not count: zeros follow.
+        pub.put(
+            codec.twist(Twist(math.nan, 0.0, time.time()), CMD_TOPIC.msgtype),
+            attachment=attachment(9, time.time_ns(), gid),
+        )
+        pub.put(codec.twist(Twist(0.2, 0.0, time.time()), CMD_TOPIC.msgtype))
+        t_end = time.monotonic() + 1.8
+        while time.monotonic() < t_end:
+            dog.step()
+            time.sleep(0.05)
+        assert wait_for(lambda: dog.counters.malformed == 2, 2.0)
+        assert dog.counters.commands == 8  # its own zeros are not commands
+        assert dog.counters.stops == 1 and 3 <= dog.counters.zeros <= 7  # 0.5 s of 10 Hz zeros
+        zeros = [(c.v, c.w) for c in got if c.v == 0.0]
+        assert len(zeros) == dog.counters.zeros and set(zeros) == {(0.0, 0.0)}
+        assert [e.kind for e in dog.core.events] == ["silence", "held"]
+    finally:
+        dog.close()
+        sub.undeclare()
+        pub.undeclare()
+        dog_s.close()
+        base.close()
+
+
+_DRIVER = textwrap.dedent(
+    """
+    import sys, time
+    from ugv_stack.bridge.rmw_zenoh import RmwZenohBridge
+    from ugv_stack.bridge.zenoh_session import make_config, open_session
+    from ugv_stack.messages import Twist
+    s = open_session(make_config(mode="client", connect=[sys.argv[1]], listen=[]))
+    bridge = RmwZenohBridge(s)
+    print("driving", flush=True)
+    while True:  # forward at 0.15 m/s, every 0.1 s, until killed
+        bridge.send(Twist(0.15, 0.0, time.time()))
+        time.sleep(0.1)
+    """
+)
+
+
+def test_a_killed_command_source_leaves_the_robot_driving_unless_the_watchdog_runs():
+    """``sim ros-robot``'s base keeps its last /cmd_vel, as a real one does. A process drives
+    it forward and is killed with SIGKILL (no stop follows): without the watchdog the robot
+    drives on; with ``ugv-stack watchdog`` running it stops within the timeout."""
+    from sim.ros_robot import SimRosRobot
+    from ugv_stack.field import DEMO_FIELD, load_field
+    from ugv_stack.messages import Pose2D
+
+    fm = load_field(DEMO_FIELD)
+    cli = [sys.executable, "-m", "ugv_stack.cli"]
+    results, dog_out = {}, ""
+    for with_dog in (False, True):
+        port = free_port()
+        endpoint = f"tcp/127.0.0.1:{port}"
+        session = open_session(make_config(listen=[endpoint]))
+        # Between the fence and the first row, facing east, nothing ahead for metres.
+        robot = SimRosRobot(session, fm, start=Pose2D(1.0, 1.0, 0.0)).start()
+        driver = dog = None
+        try:
+            if with_dog:
+                dog = subprocess.Popen(
+                    [*cli, "watchdog", "--ros-connect", endpoint, "--timeout", "0.5"],
+                    stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                )  # fmt: skip
+                assert json.loads(dog.stdout.readline())["event"] == "ready"
+            driver = subprocess.Popen(
+                [sys.executable, "-c", _DRIVER, endpoint],
+                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+            )  # fmt: skip
+            assert driver.stdout.readline().strip() == "driving"
+            assert wait_for(lambda r=robot: r.commands >= 10, 10.0), driver.stderr.read()
+            driver.send_signal(signal.SIGKILL)
+            driver.wait(timeout=10)
+            t_kill = time.monotonic()
+            x_kill = robot.truth()["pose"].x
+            time.sleep(2.7)  # the timeout, then the 2 s hold
+            results[with_dog] = (robot.last_command, robot.truth()["pose"].x - x_kill)
+            assert robot.error is None and robot.truth()["contacts"] == []
+            assert time.monotonic() - t_kill < 4.0
+        finally:
+            for p in (driver, dog):
+                if p is not None and p.poll() is None:
+                    p.send_signal(signal.SIGINT)
+                out = p.communicate(timeout=20)[0] if p is not None else ""
+                if p is dog and p is not None:
+                    dog_out = out
+            robot.stop()
+            session.close()
+    (last_off, moved_off), (last_on, moved_on) = results[False], results[True]
+    assert last_off == (0.15, 0.0) and moved_off > 0.25  # drove on, about 2 s x 0.15 m/s
+    assert last_on == (0.0, 0.0) and moved_on < 0.12  # stopped: 0.5 s timeout + braking
+    lines = [json.loads(line) for line in dog_out.strip().splitlines()]
+    assert [e["event"] for e in lines] == ["silence", "held", "stopped"], dog_out
+    assert lines[0]["last_command"] == [0.15, 0.0] and lines[0]["silent_s"] < 0.65
+    assert lines[-1]["stops"] == 1 and lines[-1]["zeros"] >= 15  # 2 s of zeros at 10 Hz

@@ -1,0 +1,140 @@
+"""``ugv-stack watchdog``: stop the base when /cmd_vel falls silent (run it on the robot).
+
+A second process beside turtlebot3_node, connected to the robot's zenoh router like ``run
+--ros``: when no command has come for ``--timeout`` seconds (the service crashed, was killed, or
+lost its link), it sends zero commands for ``--hold`` seconds, so a base that keeps its last
+command stops (:mod:`ugv_stack.bridge.cmd_watchdog`). Prints one JSON line per event (``ready``,
+``silence``, ``resumed``, ``held``) and a final ``stopped`` line with its counts. Stop it with
+Ctrl-C or SIGTERM; ``--duration`` ends it after that many seconds.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import signal
+import threading
+
+from ugv_stack.errors import UserError
+
+
+def _seconds(text: str) -> float:
+    import math
+
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected seconds, got {text!r}") from None
+    if not (math.isfinite(v) and v > 0.0):
+        raise argparse.ArgumentTypeError(f"expected a positive number of seconds, got {text!r}")
+    return v
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    from ugv_stack.bridge.cmd_watchdog import HOLD_S, TIMEOUT_S
+    from ugv_stack.commands.argtypes import nonneg_int
+    from ugv_stack.commands.onboard import ROS_ROUTER
+
+    p = sub.add_parser(
+        "watchdog",
+        help="on the robot: stop the base when /cmd_vel falls silent",
+        description=__doc__.split("\n\n")[0],
+    )
+    p.add_argument(
+        "--ros-connect",
+        action="append",
+        default=None,
+        metavar="ENDPOINT",
+        help=f"the robot's zenoh router, repeatable (default {ROS_ROUTER})",
+    )
+    p.add_argument(
+        "--domain", type=nonneg_int, default=None, help="ROS domain id (default: $ROS_DOMAIN_ID)"
+    )
+    p.add_argument("--namespace", default="", help="the robot's ROS namespace (default none)")
+    p.add_argument(
+        "--ros-config", default=None, metavar="FILE", help="zenoh JSON5 config (TLS, ACL)"
+    )
+    p.add_argument(
+        "--cmd-type",
+        choices=["stamped", "plain"],
+        default="stamped",
+        help="/cmd_vel as TwistStamped (default) or Twist, as the base subscribes",
+    )
+    p.add_argument(
+        "--timeout",
+        type=_seconds,
+        default=TIMEOUT_S,
+        help=f"silence that stops the base [s] (default {TIMEOUT_S})",
+    )
+    p.add_argument(
+        "--hold",
+        type=_seconds,
+        default=HOLD_S,
+        help=f"send zeros this long after a silence [s] (default {HOLD_S})",
+    )
+    p.add_argument("--duration", type=_seconds, default=None, help="end after this long [s]")
+    p.set_defaults(func=_run)
+
+
+def _line(event: str, **kw) -> None:
+    print(json.dumps({"event": event, **kw}), flush=True)
+
+
+def _run(a: argparse.Namespace) -> int:
+    import time
+
+    from ugv_stack.bridge.cmd_watchdog import CmdWatchdog, WatchdogEvent
+    from ugv_stack.bridge.rmw_zenoh import CMD_TYPES, check_namespace
+    from ugv_stack.commands.onboard import ROS_ROUTER, connect_router, ros_domain
+
+    domain = ros_domain(a.domain)
+    try:
+        check_namespace(a.namespace)  # before waiting for a router
+    except ValueError as e:
+        raise UserError(f"--namespace: {e}") from None
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
+    endpoints = a.ros_connect or [ROS_ROUTER]
+    session = connect_router(a, endpoints, stop)
+    if session is None:
+        return 0
+
+    def on_event(e: WatchdogEvent) -> None:
+        _line(e.kind, **e.detail)
+
+    try:
+        try:
+            dog = CmdWatchdog(
+                session,
+                domain=domain,
+                namespace=a.namespace,
+                cmd_type=CMD_TYPES[a.cmd_type],
+                timeout_s=a.timeout,
+                hold_s=a.hold,
+                on_event=on_event,
+            )
+        except ValueError as e:
+            raise UserError(str(e)) from None
+        _line("ready", domain=domain, topic=dog.spec.name, timeout_s=a.timeout, hold_s=a.hold)
+        if a.duration is not None:
+            timer = threading.Timer(a.duration, stop.set)
+            timer.daemon = True
+            timer.start()
+        t0 = time.monotonic()
+        try:
+            dog.run(stop)
+        finally:
+            dog.close()
+            c = dog.counters
+            _line(
+                "stopped",
+                run_s=round(time.monotonic() - t0, 1),
+                commands=c.commands,
+                malformed=c.malformed,
+                stops=c.stops,
+                zeros=c.zeros,
+            )
+    finally:
+        session.close()
+    return 0
