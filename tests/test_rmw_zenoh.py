@@ -42,6 +42,24 @@ def test_type_hashes_are_those_rosbags_computes_for_jazzy():
         assert TS.hash_rihs01(msgtype) == h, msgtype
 
 
+def test_qos_strings_convert_to_the_profiles_a_recording_stores():
+    from rosbags.interfaces import QosDurability, QosHistory, QosReliability
+
+    from ugv_stack.bridge.rmw_zenoh import QOS_DEFAULT_10, qos_profile
+
+    sensor = qos_profile(QOS_SENSOR_DATA)
+    assert sensor.reliability == QosReliability.BEST_EFFORT and sensor.depth == 5
+    assert sensor.durability == QosDurability.VOLATILE and sensor.history == QosHistory.KEEP_LAST
+    assert qos_profile(QOS_DEFAULT_10).reliability == QosReliability.RELIABLE
+    latched = qos_profile("1:1:2,:1,500:,:,,")  # transient local, keep all, 1.5 s deadline
+    assert latched.durability == QosDurability.TRANSIENT_LOCAL
+    assert latched.history == QosHistory.KEEP_ALL and latched.depth == 42
+    assert (latched.deadline.sec, latched.deadline.nsec) == (1, 500)
+    for bad in ("", "1:2", "x::,5:,:,:,,", "9::,5:,:,:,,", "::5:,:,:,,"):
+        with pytest.raises(ValueError, match="QoS"):
+            qos_profile(bad)
+
+
 def test_keys_attachment_and_graph_tokens_follow_the_reference():
     assert topic_key(0, "/cmd_vel", "geometry_msgs/msg/TwistStamped") == (
         "0/cmd_vel/geometry_msgs::msg::dds_::TwistStamped_/" + TYPE_HASHES[CMD_TOPIC.msgtype]

@@ -161,6 +161,16 @@ def test_the_onboard_service_drives_a_ros_robot_with_goals_from_the_ground_stati
 
     bag = BagReader(tmp_path / "bag", typestore="jazzy")
     assert set(bag.topics) == {"/scan", "/odom", "/imu", "/cmd_vel", "/ugv_stack/events"}
+    import yaml  # each topic's QoS in the metadata, as rosbag2 records it (for ros2 bag play)
+
+    meta = yaml.safe_load((tmp_path / "bag" / "metadata.yaml").read_text())
+    qos = {
+        t["topic_metadata"]["name"]: t["topic_metadata"]["offered_qos_profiles"][0]
+        for t in meta["rosbag2_bagfile_information"]["topics_with_message_count"]
+    }
+    assert (qos["/scan"]["reliability"], qos["/scan"]["depth"]) == ("best_effort", 5)
+    for topic in ("/odom", "/imu", "/cmd_vel", "/ugv_stack/events"):
+        assert (qos[topic]["reliability"], qos[topic]["depth"]) == ("reliable", 10), topic
     n = {t: 0 for t in bag.topics}
     for m in bag.messages():
         n[m.topic] += 1

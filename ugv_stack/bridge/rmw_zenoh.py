@@ -183,6 +183,56 @@ def entity_token(
     )
 
 
+_INFINITE = (9223372036, 854775807)  # rmw's "infinite" duration as rosbag2 writes it (s, ns)
+
+
+def qos_profile(qos: str):
+    """rmw_zenoh's QoS string (``R:D:H,depth:DLs,DLns:LSs,LSns:LV,LLs,LLns``, a default field
+    left empty) as rosbags' ``Qos``, for a recording's ``offered_qos_profiles``; ValueError when
+    malformed. Defaults: reliable, volatile, keep last, depth 42, infinite times, automatic
+    liveliness."""
+    from rosbags.interfaces import (
+        Qos,
+        QosDurability,
+        QosHistory,
+        QosLiveliness,
+        QosReliability,
+        QosTime,
+    )
+
+    parts = qos.split(":")
+    if len(parts) != 6:
+        raise ValueError(f"QoS {qos!r}: expected 6 ':'-separated fields")
+    try:
+        hist_depth = parts[2].split(",")
+        times = [p.split(",") for p in parts[3:5]]
+        live = parts[5].split(",")
+        if len(hist_depth) != 2 or any(len(t) != 2 for t in times) or len(live) != 3:
+            raise ValueError("field count")
+
+        def num(text: str, default: int) -> int:
+            return int(text) if text else default
+
+        def dur(pair: list[str]) -> QosTime:
+            if not pair[0] and not pair[1]:
+                return QosTime(*_INFINITE)
+            return QosTime(num(pair[0], 0), num(pair[1], 0))
+
+        return Qos(
+            history=QosHistory(num(hist_depth[0], 1)),
+            depth=num(hist_depth[1], 42),
+            reliability=QosReliability(num(parts[0], 1)),
+            durability=QosDurability(num(parts[1], 2)),
+            deadline=dur(times[0]),
+            lifespan=dur(times[1]),
+            liveliness=QosLiveliness(num(live[0], 1)),
+            liveliness_lease_duration=dur(live[1:]),
+            avoid_ros_namespace_conventions=False,
+        )
+    except ValueError as e:
+        raise ValueError(f"QoS {qos!r}: {e}") from None
+
+
 def _ros_stamp(t: float) -> tuple[int, int]:
     """(sec, nanosec) of a time [s], as a ROS builtin_interfaces/Time."""
     ns = max(int(round(float(t) * 1e9)), 0)

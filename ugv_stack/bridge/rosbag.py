@@ -245,6 +245,12 @@ def read_bag(
     return BagReader(path, typestore).messages(topics)
 
 
+def _default_qos():
+    from ugv_stack.bridge.rmw_zenoh import QOS_DEFAULT_10, qos_profile
+
+    return qos_profile(QOS_DEFAULT_10)
+
+
 class BagRecorder:
     """Write CDR samples as they were on the wire into a new rosbag2 (ROS 2 Jazzy, bag version 9).
 
@@ -256,9 +262,21 @@ class BagRecorder:
     which the rmw_zenoh bridge takes as the end of the recording. :meth:`close` writes what is
     queued and finishes the bag (its metadata.yaml); a bag left unclosed by a crash is not
     readable.
+
+    ``qos`` maps a topic to its publisher's QoS as rosbags' ``Qos`` (rmw_zenoh's QoS strings
+    convert with :func:`ugv_stack.bridge.rmw_zenoh.qos_profile`); it is stored in the bag's
+    metadata as rosbag2 does (``offered_qos_profiles``), so ``ros2 bag play`` offers each topic
+    with the QoS it had (best effort for /scan). A topic not in it is recorded as reliable, keep
+    last 10 (rclcpp's default).
     """
 
-    def __init__(self, path: str | Path, storage: str = "mcap", queue_max: int = 4096) -> None:
+    def __init__(
+        self,
+        path: str | Path,
+        storage: str = "mcap",
+        queue_max: int = 4096,
+        qos: dict[str, Any] | None = None,
+    ) -> None:
         import queue
         import threading
 
@@ -277,6 +295,7 @@ class BagRecorder:
         except Exception as e:  # noqa: BLE001 - rosbags raises its own types for bad paths
             raise UserError(f"{self.path}: cannot write a rosbag2 ({_detail(e)})") from None
         self._conns: dict[str, Any] = {}
+        self.qos: dict[str, Any] = dict(qos or {})  # topic -> rosbags Qos (read by the writer)
         self.written = 0  # samples in the bag
         self.dropped = 0  # samples not queued: the writer was behind by queue_max
         self.error = ""  # why writing stopped (empty while it works)
@@ -305,7 +324,10 @@ class BagRecorder:
                 conn = self._conns.get(topic)
                 if conn is None:
                     conn = self._conns[topic] = self._writer.add_connection(
-                        topic, msgtype, typestore=self._store
+                        topic,
+                        msgtype,
+                        typestore=self._store,
+                        offered_qos_profiles=[self.qos.get(topic) or _default_qos()],
                     )
                 self._writer.write(conn, t_ns, raw)
                 self.written += 1

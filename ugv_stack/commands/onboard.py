@@ -235,6 +235,12 @@ def _open_ros(a: argparse.Namespace, stop: threading.Event):
             recorder.close()
         raise
     bridge.recorder = recorder
+    if recorder is not None:  # each topic's QoS, as rosbag2 records it (before the first poll)
+        from ugv_stack.bridge.rmw_zenoh import EVENT_TOPIC, QOS_DEFAULT_10, qos_profile
+
+        for spec in (*bridge.topics, bridge.cmd):
+            recorder.qos[spec.name] = qos_profile(spec.qos)
+        recorder.qos[EVENT_TOPIC] = qos_profile(QOS_DEFAULT_10)
     return session, bridge
 
 
