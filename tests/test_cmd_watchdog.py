@@ -193,3 +193,7 @@ def test_a_killed_command_source_leaves_the_robot_driving_unless_the_watchdog_ru
     kill = lines[-3]
     assert kill["last_command"] == [0.15, 0.0] and kill["silent_s"] < 0.7, dog_out
     assert lines[-1]["zeros"] >= 15  # 2 s of zeros at 10 Hz
+    print(  # the figures docs/ros.md quotes (pytest -s shows them)
+        f"\nafter the kill: {moved_off:.3f} m driven on without the watchdog, {moved_on:.3f} m "
+        f"with it; silence acted on {kill['silent_s']:.3f} s after the last command"
+    )
