@@ -3,6 +3,8 @@ no work started. Each case here is one a person made or could make."""
 
 from __future__ import annotations
 
+import signal
+
 import pytest
 import torch
 
@@ -163,8 +165,16 @@ def test_watchdog_names_a_bad_namespace_timeout_or_config_before_waiting_for_a_r
         main(["watchdog", "--timeout", "0"])
     assert e.value.code == 2
     one_line_error(capsys, "--timeout", "positive")
+    with pytest.raises(SystemExit):
+        main(["watchdog", "--timeout", "0.1"])  # below two of the service's command periods
+    one_line_error(capsys, "--timeout", "too short")
+    assert main(["watchdog", "--ros-connect", "tcp/127.0.0.1"]) == 2  # zenoh would retry forever
+    one_line_error(capsys, "tcp/127.0.0.1", "HOST:PORT")
+    before = signal.getsignal(signal.SIGINT)
     assert main(["watchdog", "--ros-config", str(tmp_path / "none.json5")]) == 2
-    one_line_error(capsys, "none.json5", "not found")
+    assert signal.getsignal(signal.SIGINT) is before  # its handlers are gone with it
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "none.json5" in err[0] and "not found" in err[0]
 
 
 def test_demo_status_says_whether_the_job_was_done_safely():

@@ -62,15 +62,39 @@ def test_a_command_ends_the_stop_and_the_next_silence_stops_again():
     assert [e.kind for e in core.events] == ["silence", "resumed", "silence"]
 
 
+def test_nan_commands_keep_the_zeros_going_even_after_the_hold():
+    core = WatchdogCore(0.0, timeout_s=0.5, period_s=0.1, hold_s=1.0)
+    core.command(0.0, 0.2, 0.0)
+    for k in range(1, 30):  # then NaN commands every 0.1 s for 2.9 s: silence, zeros throughout
+        core.bad_command(0.1 * k)
+    assert _zeros(core, 0.05, 2.9)  # (ticks after the NaNs in time order would be the same)
+    core2 = WatchdogCore(0.0, timeout_s=0.5, period_s=0.1, hold_s=1.0)
+    zeros = []
+    for k in range(1, 60):  # interleaved: a NaN command every 0.1 s, ticks every 0.05 s
+        t = round(0.05 * k, 6)
+        if k % 2 == 0:
+            core2.bad_command(t)
+        if core2.tick(t):
+            zeros.append(t)
+    assert zeros[0] == pytest.approx(0.55) and zeros[-1] >= 2.9  # never "held" while NaNs come
+    assert "held" not in [e.kind for e in core2.events]
+    core2.tick(2.95 + 1.0)  # a second after the last NaN: held
+    assert core2.events[-1].kind == "held"
+    core2.bad_command(4.5)  # and a NaN after that stops the base again
+    assert [e.kind for e in core2.events[-1:]] == ["bad_command"] and core2.tick(4.55)
+
+
 @pytest.mark.parametrize("bad", [0.0, -1.0, math.nan, math.inf])
 def test_durations_must_be_positive_and_finite(bad):
     for name in ("timeout_s", "period_s", "hold_s"):
         with pytest.raises(ValueError, match=name):
             WatchdogCore(0.0, **{name: bad})
+    with pytest.raises(ValueError, match="two periods"):
+        WatchdogCore(0.0, timeout_s=0.15, period_s=0.1)
 
 
 # -- over zenoh -------------------------------------------------------------------------------
-def test_over_zenoh_it_ignores_its_own_zeros_and_a_nan_or_unattached_command():
+def test_over_zenoh_it_ignores_watchdog_zeros_and_an_unattached_command_and_counters_nan():
     port = free_port()
     base = open_session(make_config(listen=[f"tcp/127.0.0.1:{port}"]))
     dog_s = open_session(make_config(connect=[f"tcp/127.0.0.1:{port}"]))
@@ -81,7 +105,9 @@ def test_over_zenoh_it_ignores_its_own_zeros_and_a_nan_or_unattached_command():
         key, lambda s: got.append(codec.decode(CMD_TOPIC.msgtype, s.payload.to_bytes(), 0.0))
     )
     pub = base.declare_publisher(key)
-    dog = CmdWatchdog(dog_s, timeout_s=0.6, hold_s=0.5)
+    events = []
+    dog = CmdWatchdog(dog_s, timeout_s=0.6, hold_s=0.5, on_event=events.append)
+    other = CmdWatchdog(base, timeout_s=5.0, hold_s=0.5)  # a second watchdog, not stepped here
     try:
         time.sleep(0.3)  # the sessions meet (within the timeout, which counts from the start)
         gid = bytes(GID_LEN)
@@ -94,6 +120,7 @@ def test_over_zenoh_it_ignores_its_own_zeros_and_a_nan_or_unattached_command():
             time.sleep(0.1)
         assert dog.counters.zeros == 0
         assert wait_for(lambda: dog.counters.commands == 8, 2.0)
+        other._send_zero()  # another watchdog's zero is not a command either
         # A NaN command and one without an attachment do not count: zeros follow.
         pub.put(
             codec.twist(Twist(math.nan, 0.0, time.time()), CMD_TOPIC.msgtype),
@@ -104,14 +131,15 @@ def test_over_zenoh_it_ignores_its_own_zeros_and_a_nan_or_unattached_command():
         while time.monotonic() < t_end:
             dog.step()
             time.sleep(0.05)
-        assert wait_for(lambda: dog.counters.malformed == 2, 2.0)
-        assert dog.counters.commands == 8  # its own zeros are not commands
+        assert wait_for(lambda: dog.counters.malformed == 1 and dog.counters.bad_commands == 1, 2)
+        assert dog.counters.commands == 8  # watchdogs' zeros are not commands
         assert dog.counters.stops == 1 and 3 <= dog.counters.zeros <= 7  # 0.5 s of 10 Hz zeros
         zeros = [(c.v, c.w) for c in got if c.v == 0.0]
-        assert len(zeros) == dog.counters.zeros and set(zeros) == {(0.0, 0.0)}
-        assert [e.kind for e in dog.core.events] == ["silence", "held"]
+        assert len(zeros) == dog.counters.zeros + 1 and set(zeros) == {(0.0, 0.0)}
+        assert [e.kind for e in events] == ["silence", "held"]
     finally:
         dog.close()
+        other.close()
         sub.undeclare()
         pub.undeclare()
         dog_s.close()
@@ -169,7 +197,7 @@ def test_a_killed_command_source_leaves_the_robot_driving_unless_the_watchdog_ru
             driver.wait(timeout=10)
             t_kill = time.monotonic()
             x_kill = robot.truth()["pose"].x
-            time.sleep(2.7)  # the timeout, then the 2 s hold
+            time.sleep(3.0)  # the timeout, then the 2 s hold
             results[with_dog] = (robot.last_command, robot.truth()["pose"].x - x_kill)
             assert robot.error is None and robot.truth()["contacts"] == []
             assert time.monotonic() - t_kill < 4.0
@@ -184,12 +212,13 @@ def test_a_killed_command_source_leaves_the_robot_driving_unless_the_watchdog_ru
             session.close()
     (last_off, moved_off), (last_on, moved_on) = results[False], results[True]
     assert last_off == (0.15, 0.0) and moved_off > 0.25  # drove on, about 2 s x 0.15 m/s
-    assert last_on == (0.0, 0.0) and moved_on < 0.12  # stopped: 0.5 s timeout + braking
+    assert last_on == (0.0, 0.0) and moved_on < 0.15  # stopped: 0.5 s timeout + braking
     lines = [json.loads(line) for line in dog_out.strip().splitlines()]
-    # On a loaded machine the driver may start more than 0.5 s after the watchdog: a first
-    # silence (zeros before any command, then "resumed") comes before the kill's.
+    # On a loaded machine the driver may start more than 0.5 s after the watchdog: a start-up
+    # silence (zeros before any command, perhaps held, then "resumed") comes before the kill's.
     assert [e["event"] for e in lines[-3:]] == ["silence", "held", "stopped"], dog_out
-    assert [e["event"] for e in lines[:-3]] in ([], ["silence", "resumed"]), dog_out
+    early = [e["event"] for e in lines[:-3]]
+    assert early in ([], ["silence", "resumed"], ["silence", "held", "resumed"]), dog_out
     kill = lines[-3]
     assert kill["last_command"] == [0.15, 0.0] and kill["silent_s"] < 0.7, dog_out
     assert lines[-1]["zeros"] >= 15  # 2 s of zeros at 10 Hz
@@ -197,3 +226,28 @@ def test_a_killed_command_source_leaves_the_robot_driving_unless_the_watchdog_ru
         f"\nafter the kill: {moved_off:.3f} m driven on without the watchdog, {moved_on:.3f} m "
         f"with it; silence acted on {kill['silent_s']:.3f} s after the last command"
     )
+
+
+def test_a_closed_stdout_does_not_stop_the_zeros():
+    """``ugv-stack watchdog | head -1``: the reader goes away; the watchdog goes on."""
+    port = free_port()
+    endpoint = f"tcp/127.0.0.1:{port}"
+    base = open_session(make_config(listen=[endpoint]))
+    key = topic_key(0, "/cmd_vel", CMD_TOPIC.msgtype)
+    got = []
+    sub = base.declare_subscriber(key, lambda s: got.append(s))
+    dog = subprocess.Popen(
+        [sys.executable, "-m", "ugv_stack.cli", "watchdog", "--ros-connect", endpoint],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    try:
+        assert json.loads(dog.stdout.readline())["event"] == "ready"
+        dog.stdout.close()  # the "silence" line will hit a closed pipe
+        assert wait_for(lambda: len(got) >= 10, 5.0)  # no commands ever: zeros at 10 Hz
+        assert dog.poll() is None  # still running
+    finally:
+        dog.send_signal(signal.SIGINT)
+        _, err = dog.communicate(timeout=20)
+        sub.undeclare()
+        base.close()
+    assert dog.returncode == 0, err

@@ -55,7 +55,9 @@ def test_qos_strings_convert_to_the_profiles_a_recording_stores():
     assert latched.durability == QosDurability.TRANSIENT_LOCAL
     assert latched.history == QosHistory.KEEP_ALL and latched.depth == 42
     assert (latched.deadline.sec, latched.deadline.nsec) == (1, 500)
-    for bad in ("", "1:2", "x::,5:,:,:,,", "9::,5:,:,:,,", "::5:,:,:,,"):
+    half = qos_profile("::,10:0,:,:,,")  # an empty part of a time is that part of "infinite"
+    assert (half.deadline.sec, half.deadline.nsec) == (0, 854775807)
+    for bad in ("", "1:2", "x::,5:,:,:,,", "9::,5:,:,:,,", "::5:,:,:,,", "::,-5:,:,:,,"):
         with pytest.raises(ValueError, match="QoS"):
             qos_profile(bad)
 

@@ -11,9 +11,13 @@ until commands come again. The same rule covers a teleop that dies.
 
 :class:`WatchdogCore` is the decision, pure (times passed in); :class:`CmdWatchdog` is its I/O
 over rmw_zenoh's wire format (:mod:`ugv_stack.bridge.rmw_zenoh`). Only a command a ROS
-subscriber would act on counts as one: a sample with a valid 33-byte attachment and a payload
-that decodes to finite velocities. A NaN command, or one without an attachment, is counted as
-malformed and does not keep the watchdog quiet. Its own zeros (its GID) are not commands.
+subscriber would act on, and that is sane, counts as one: a sample with a valid 33-byte
+attachment and a payload that decodes to finite velocities. A sample without an attachment, or
+one that does not decode, is dropped by a ROS subscriber too: counted as malformed, ignored. A
+command with NaN or infinite velocities is one a ROS base may act on: it counts as silence, and
+while such commands keep coming the zeros keep going (the hold restarts at each). Zeros from a
+watchdog (this one or another: their GIDs start with :data:`WATCHDOG_GID_PREFIX`) are not
+commands, so two watchdogs on one robot do not keep each other going.
 
 Nav2's collision monitor publishes zeros for ``stop_pub_timeout`` after a stop and runs only when
 a command arrives (../shared/reference/safety_anchors.md): silent upstream, it leaves the base
@@ -45,15 +49,18 @@ from ugv_stack.bridge.rmw_zenoh import (
 from ugv_stack.messages import Twist
 
 TIMEOUT_S = 0.5  # silence on /cmd_vel that stops the base [s] (the service sends every 0.1 s)
+MIN_TIMEOUT_S = 0.2  # shorter would put zeros between a live service's commands [s]
 PERIOD_S = 0.1  # zero commands are sent this often while stopping [s]
 HOLD_S = 2.0  # and for this long after the silence began [s]; then the base holds zero
 NODE = "cmd_vel_watchdog"
+WATCHDOG_GID_PREFIX = b"ugvWD"  # the first bytes of every watchdog's GID (the rest random)
 
 
 @dataclass
 class WatchdogEvent:
     """What the watchdog did at ``t`` [s]: ``silence`` (zeros start), ``resumed`` (commands
-    came back), ``held`` (zeros sent for ``hold_s``; the watchdog falls silent)."""
+    came back), ``held`` (zeros sent for ``hold_s``; the watchdog falls silent),
+    ``bad_command`` (a NaN or infinite command after ``held``: zeros again)."""
 
     kind: str
     t: float
@@ -78,6 +85,10 @@ class WatchdogCore:
         for name, v in (("timeout_s", timeout_s), ("period_s", period_s), ("hold_s", hold_s)):
             if not (math.isfinite(v) and v > 0.0):
                 raise ValueError(f"watchdog {name} must be a positive number of seconds, got {v}")
+        if timeout_s < 2.0 * period_s:
+            raise ValueError(
+                f"watchdog timeout_s {timeout_s} s is shorter than two periods ({2 * period_s} s)"
+            )
         self.timeout_s, self.period_s, self.hold_s = timeout_s, period_s, hold_s
         self.last_cmd_t = t0
         self.last_cmd: tuple[float, float] | None = None  # (v [m/s], w [rad/s])
@@ -92,6 +103,15 @@ class WatchdogCore:
             self.events.append(WatchdogEvent("resumed", t, {"silent_s": t - self.last_cmd_t}))
         self.last_cmd_t, self.last_cmd = max(self.last_cmd_t, t), (v, w)
         self.stopping_since, self.held = None, False
+
+    def bad_command(self, t: float) -> None:
+        """A command the base may act on but must not (NaN or infinite velocities) arrived at
+        ``t`` [s]: no command for the timeout, and zeros for ``hold_s`` after the last such."""
+        if self.held:
+            self.held = False
+            self.events.append(WatchdogEvent("bad_command", t, {}))
+        if self.stopping_since is not None:
+            self.stopping_since = t  # the hold counts from the last bad command
 
     def tick(self, t: float) -> bool:
         """True when a zero command should be sent at ``t`` [s]."""
@@ -119,9 +139,11 @@ class WatchdogCore:
 @dataclass
 class WatchdogCounters:
     commands: int = 0  # valid commands from other publishers
-    malformed: int = 0  # no or bad attachment, undecodable, or non-finite velocities
+    malformed: int = 0  # no or bad attachment, or undecodable (a ROS subscriber drops them)
+    bad_commands: int = 0  # decoded, but NaN or infinite velocities (countered with zeros)
     zeros: int = 0  # zero commands published
     stops: int = 0  # silences acted on
+    report_errors: int = 0  # events the on_event callback failed to take
 
 
 class CmdWatchdog:
@@ -155,9 +177,8 @@ class CmdWatchdog:
         self.counters = WatchdogCounters()
         self.codec = RosCodec()
         self._lock = threading.Lock()
-        self._gid = os.urandom(GID_LEN)
+        self._gid = WATCHDOG_GID_PREFIX + os.urandom(GID_LEN - len(WATCHDOG_GID_PREFIX))
         self._seq = itertools.count(1)
-        self._reported = 0
         key = topic_key(domain, self.spec.name, cmd_type)
         self._pub = session.declare_publisher(key)
         self._sub = session.declare_subscriber(key, self._on_sample)
@@ -175,32 +196,38 @@ class CmdWatchdog:
             if att is None:
                 raise ValueError("no attachment")
             _, _, gid = parse_attachment(att.to_bytes())
-            if gid == self._gid:
-                return  # our own zero
+            if gid.startswith(WATCHDOG_GID_PREFIX):
+                return  # a watchdog's zero (ours or another's)
             cmd = self.codec.decode(self.spec.msgtype, sample.payload.to_bytes(), self.wall())
-            if not cmd.is_finite():
-                raise ValueError("non-finite command")
-        except Exception:  # noqa: BLE001 - anything a ROS base would not act on
+        except Exception:  # noqa: BLE001 - what a ROS subscriber drops too
             with self._lock:
                 self.counters.malformed += 1
             return
         with self._lock:
-            self.counters.commands += 1
-            self.core.command(self.clock(), float(cmd.v), float(cmd.w))
+            if cmd.is_finite():
+                self.counters.commands += 1
+                self.core.command(self.clock(), float(cmd.v), float(cmd.w))
+            else:
+                self.counters.bad_commands += 1
+                self.core.bad_command(self.clock())
 
     def step(self) -> bool:
-        """One decision now; publishes a zero when it says so. True if one was sent."""
+        """One decision now; publishes a zero when it says so, before anything else (reporting
+        the events cannot delay or prevent it). True if one was sent. A command that arrives
+        between the decision and the send is followed by this one zero, then rules again."""
         with self._lock:
             send = self.core.tick(self.clock())
-            events = self.core.events[self._reported :]
-            self._reported = len(self.core.events)
+            events, self.core.events = self.core.events, []
+        if send:
+            self._send_zero()
         for e in events:
             if e.kind == "silence":
                 self.counters.stops += 1
             if self.on_event is not None:
-                self.on_event(e)
-        if send:
-            self._send_zero()
+                try:
+                    self.on_event(e)
+                except Exception:  # noqa: BLE001 - reporting never stops the watchdog
+                    self.counters.report_errors += 1
         return send
 
     def _send_zero(self) -> None:

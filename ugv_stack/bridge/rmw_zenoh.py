@@ -211,12 +211,14 @@ def qos_profile(qos: str):
             raise ValueError("field count")
 
         def num(text: str, default: int) -> int:
-            return int(text) if text else default
+            if not text:
+                return default
+            if not text.isdigit():
+                raise ValueError(f"{text!r} is not a non-negative integer")
+            return int(text)
 
-        def dur(pair: list[str]) -> QosTime:
-            if not pair[0] and not pair[1]:
-                return QosTime(*_INFINITE)
-            return QosTime(num(pair[0], 0), num(pair[1], 0))
+        def dur(pair: list[str]) -> QosTime:  # an empty part is that part of "infinite"
+            return QosTime(num(pair[0], _INFINITE[0]), num(pair[1], _INFINITE[1]))
 
         return Qos(
             history=QosHistory(num(hist_depth[0], 1)),

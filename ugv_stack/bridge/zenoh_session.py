@@ -31,6 +31,30 @@ def zenoh_message(e: BaseException) -> str:
     return " ".join(s.split()).rstrip(".! ") or type(e).__name__
 
 
+_IP_PROTOCOLS = ("tcp", "udp", "tls", "quic", "ws")
+_ENDPOINT = re.compile(r"^([a-z][a-z0-9-]*)/([^?#]+)(?:[?#].*)?$")
+
+
+def check_endpoint(endpoint: str, *, listening: bool = False) -> str:
+    """A zenoh endpoint (``tcp/127.0.0.1:7447``); UserError naming what is wrong otherwise: no
+    ``PROTOCOL/``, or for an IP protocol no ``HOST:PORT`` with a port of 1-65535 (0, any port,
+    only to listen). zenoh itself would just keep retrying a malformed one."""
+    m = _ENDPOINT.match(endpoint)
+    if m is None:
+        raise UserError(
+            f"endpoint {endpoint!r}: expected PROTOCOL/ADDRESS, e.g. tcp/127.0.0.1:7447"
+        )
+    proto, addr = m.groups()
+    if proto in _IP_PROTOCOLS:
+        host, sep, port = addr.rpartition(":")
+        low = 0 if listening else 1
+        if not sep or not host or not port.isdigit() or not low <= int(port) <= 65535:
+            raise UserError(
+                f"endpoint {endpoint!r}: expected {proto}/HOST:PORT with a port of {low}-65535"
+            )
+    return endpoint
+
+
 def make_config(
     *,
     mode: str = "peer",
@@ -45,6 +69,10 @@ def make_config(
 
     if mode not in MODES:
         raise UserError(f"zenoh mode {mode!r}: expected one of {', '.join(MODES)}")
+    for e in connect:
+        check_endpoint(e)
+    for e in listen or ():
+        check_endpoint(e, listening=True)
     try:
         if config_file is not None:
             if not Path(config_file).is_file():

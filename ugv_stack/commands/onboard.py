@@ -213,7 +213,8 @@ def _open_ros(a: argparse.Namespace, stop: threading.Event):
 
     domain = ros_domain(a.domain)
     cmd_type = CMD_TYPES[a.cmd_type]
-    session = connect_router(a, _ros_endpoints(a), stop)
+    # The port check reads --ros-connect; a --ros-config file names its own endpoints.
+    session = connect_router(a, _ros_endpoints(a) if a.ros_config is None else [], stop)
     if session is None:
         return None, None
     recorder = None

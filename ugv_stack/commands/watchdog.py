@@ -18,7 +18,7 @@ import threading
 from ugv_stack.errors import UserError
 
 
-def _seconds(text: str) -> float:
+def _seconds(text: str, low: float = 0.0) -> float:
     import math
 
     try:
@@ -27,7 +27,17 @@ def _seconds(text: str) -> float:
         raise argparse.ArgumentTypeError(f"expected seconds, got {text!r}") from None
     if not (math.isfinite(v) and v > 0.0):
         raise argparse.ArgumentTypeError(f"expected a positive number of seconds, got {text!r}")
+    if v < low:
+        raise argparse.ArgumentTypeError(
+            f"{text} s is too short: at least {low} s (the service sends a command every 0.1 s)"
+        )
     return v
+
+
+def _timeout(text: str) -> float:
+    from ugv_stack.bridge.cmd_watchdog import MIN_TIMEOUT_S
+
+    return _seconds(text, MIN_TIMEOUT_S)
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -62,7 +72,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument(
         "--timeout",
-        type=_seconds,
+        type=_timeout,
         default=TIMEOUT_S,
         help=f"silence that stops the base [s] (default {TIMEOUT_S})",
     )
@@ -76,15 +86,50 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=_run)
 
 
-def _line(event: str, **kw) -> None:
-    print(json.dumps({"event": event, **kw}), flush=True)
+class _Reporter:
+    """JSON lines on stdout from a thread of its own: the watchdog's loop never waits for, or
+    fails on, its stdout (a full pipe nobody reads, a closed one)."""
+
+    def __init__(self) -> None:
+        import queue
+
+        self._q: queue.Queue = queue.Queue(maxsize=1000)
+        self.broken = False
+        self._t = threading.Thread(target=self._write, name="watchdog-report", daemon=True)
+        self._t.start()
+
+    def __call__(self, event: str, **kw) -> None:
+        import queue
+
+        try:
+            self._q.put_nowait(json.dumps({"event": event, **kw}))
+        except queue.Full:
+            pass  # nobody reads: drop the line, never the watchdog
+
+    def _write(self) -> None:
+
+        while True:
+            line = self._q.get()
+            if line is None:
+                return
+            if self.broken:
+                continue
+            try:
+                print(line, flush=True)
+            except (OSError, ValueError):  # a closed or broken stdout
+                self.broken = True
+
+    def close(self, timeout: float = 2.0) -> None:
+        self._q.put(None)
+        self._t.join(timeout)
 
 
 def _run(a: argparse.Namespace) -> int:
     import time
 
-    from ugv_stack.bridge.cmd_watchdog import CmdWatchdog, WatchdogEvent
+    from ugv_stack.bridge.cmd_watchdog import CmdWatchdog, WatchdogCounters
     from ugv_stack.bridge.rmw_zenoh import CMD_TYPES, check_namespace
+    from ugv_stack.bridge.zenoh_session import check_endpoint
     from ugv_stack.commands.onboard import ROS_ROUTER, connect_router, ros_domain
 
     domain = ros_domain(a.domain)
@@ -92,49 +137,56 @@ def _run(a: argparse.Namespace) -> int:
         check_namespace(a.namespace)  # before waiting for a router
     except ValueError as e:
         raise UserError(f"--namespace: {e}") from None
+    endpoints = [check_endpoint(e) for e in (a.ros_connect or [ROS_ROUTER])]
     stop = threading.Event()
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda *_: stop.set())
-    endpoints = a.ros_connect or [ROS_ROUTER]
-    session = connect_router(a, endpoints, stop)
-    if session is None:
-        return 0
-
-    def on_event(e: WatchdogEvent) -> None:
-        _line(e.kind, **e.detail)
-
+    previous = {sig: signal.signal(sig, lambda *_: stop.set()) for sig in _SIGNALS}
+    report = _Reporter()
+    t0 = time.monotonic()
+    if a.duration is not None:  # counted from the start, router or not
+        timer = threading.Timer(a.duration, stop.set)
+        timer.daemon = True
+        timer.start()
+    counters = WatchdogCounters()
     try:
+        session = connect_router(a, endpoints, stop)
+        if session is None:
+            return 0
         try:
-            dog = CmdWatchdog(
-                session,
-                domain=domain,
-                namespace=a.namespace,
-                cmd_type=CMD_TYPES[a.cmd_type],
-                timeout_s=a.timeout,
-                hold_s=a.hold,
-                on_event=on_event,
-            )
-        except ValueError as e:
-            raise UserError(str(e)) from None
-        _line("ready", domain=domain, topic=dog.spec.name, timeout_s=a.timeout, hold_s=a.hold)
-        if a.duration is not None:
-            timer = threading.Timer(a.duration, stop.set)
-            timer.daemon = True
-            timer.start()
-        t0 = time.monotonic()
-        try:
-            dog.run(stop)
+            try:
+                dog = CmdWatchdog(
+                    session,
+                    domain=domain,
+                    namespace=a.namespace,
+                    cmd_type=CMD_TYPES[a.cmd_type],
+                    timeout_s=a.timeout,
+                    hold_s=a.hold,
+                    on_event=lambda e: report(e.kind, **e.detail),
+                )
+            except ValueError as e:
+                raise UserError(str(e)) from None
+            counters = dog.counters
+            report("ready", domain=domain, topic=dog.spec.name, timeout_s=a.timeout, hold_s=a.hold)
+            try:
+                dog.run(stop)
+            finally:
+                dog.close()
         finally:
-            dog.close()
-            c = dog.counters
-            _line(
-                "stopped",
-                run_s=round(time.monotonic() - t0, 1),
-                commands=c.commands,
-                malformed=c.malformed,
-                stops=c.stops,
-                zeros=c.zeros,
-            )
+            session.close()
     finally:
-        session.close()
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+        c = counters
+        report(
+            "stopped",
+            run_s=round(time.monotonic() - t0, 1),
+            commands=c.commands,
+            malformed=c.malformed,
+            bad_commands=c.bad_commands,
+            stops=c.stops,
+            zeros=c.zeros,
+        )
+        report.close()
     return 0
+
+
+_SIGNALS = (signal.SIGINT, signal.SIGTERM)
