@@ -93,7 +93,7 @@ def test_ground_cli_errors_are_one_line(tmp_path, capsys):
         (["ground", "send", "--x", "1", "--y", "1", "--key", str(key)], "--crop-id is required"),
         (["ground", "send", "--file", str(tmp_path / "none.json"), "--key", str(key)], "not found"),
         (["ground", "send", "--x", "1", "--y", "1", "--crop-id", "a", "--key", str(tmp_path / "k")], "key file not found"),
-        (["ground", "send", "--x", "1", "--y", "1", "--crop-id", "a", "--key", str(key), "--connect", "nope"], "Endpoints"),
+        (["ground", "send", "--x", "1", "--y", "1", "--crop-id", "a", "--key", str(key), "--connect", "nope"], "expected PROTOCOL/ADDRESS"),
         (["ground", "send", "--robot", "a/b", "--x", "1", "--y", "1", "--crop-id", "a", "--key", str(key)], "robot name"),
     ]  # fmt: skip
     bad = tmp_path / "bad.json"

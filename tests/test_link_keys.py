@@ -111,8 +111,12 @@ def test_keys_and_session_config():
     conf = make_config(connect=["tcp/127.0.0.1:7447"])
     assert conf.get_json("scouting/multicast/enabled") == "false"
     assert conf.get_json("listen/endpoints") == "[]"
-    with pytest.raises(UserError, match="Endpoints must be of the form"):
+    with pytest.raises(UserError, match="expected PROTOCOL/ADDRESS"):
         make_config(connect=["bogus"])
+    for bad in ("tcp/127.0.0.1", "tcp/127.0.0.1:abc", "tcp/127.0.0.1:70000", "tcp/:7447"):
+        with pytest.raises(UserError, match="HOST:PORT"):  # zenoh would retry these forever
+            make_config(connect=[bad])
+    assert make_config(listen=["tcp/127.0.0.1:0"])  # any free port, to listen
     with pytest.raises(UserError, match="not found"):
         make_config(config_file="/nonexistent.json5")
 
