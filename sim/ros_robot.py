@@ -22,7 +22,10 @@ from ugv_stack.bridge.rmw_zenoh import (
     GID_LEN,
     ROBOT_TOPICS,
     RosCodec,
+    TopicSpec,
     attachment,
+    entity_token,
+    node_token,
     topic_key,
 )
 from ugv_stack.bridge.sim import BRIDGE_DT, SimRobot
@@ -75,6 +78,22 @@ class SimRosRobot:
         self._sub = session.declare_subscriber(
             topic_key(domain, CMD_TOPIC.name, cmd_type), self._on_cmd
         )
+        # In the ROS graph as a TurtleBot3 is: turtlebot3_node publishes /odom and /imu and
+        # subscribes to /cmd_vel, the LDS driver publishes /scan (ros2 node list, topic info).
+        zid, lv = str(session.zid()), session.liveliness()
+        scan, odom, imu = ROBOT_TOPICS
+        self._tokens = [
+            lv.declare_token(node_token(domain, zid, 0, "", "turtlebot3_node")),
+            lv.declare_token(entity_token(domain, zid, 0, 1, "MP", "", "turtlebot3_node", odom)),
+            lv.declare_token(entity_token(domain, zid, 0, 2, "MP", "", "turtlebot3_node", imu)),
+            lv.declare_token(
+                entity_token(
+                    domain, zid, 0, 3, "MS", "", "turtlebot3_node", TopicSpec("/cmd_vel", cmd_type)
+                )
+            ),
+            lv.declare_token(node_token(domain, zid, 4, "", "ld08_driver")),
+            lv.declare_token(entity_token(domain, zid, 4, 5, "MP", "", "ld08_driver", scan)),
+        ]
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self._lock = threading.Lock()
@@ -130,6 +149,6 @@ class SimRosRobot:
             if self._thread.is_alive():  # pybullet is still stepping: do not pull it away
                 raise RuntimeError("the simulated robot's thread did not stop within 5 s")
         self._sub.undeclare()
-        for pub, _, _ in self._pubs.values():
-            pub.undeclare()
+        for x in (*(pub for pub, _, _ in self._pubs.values()), *self._tokens):
+            x.undeclare()
         self.robot.close()

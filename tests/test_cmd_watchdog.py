@@ -251,3 +251,68 @@ def test_a_closed_stdout_does_not_stop_the_zeros():
         sub.undeclare()
         base.close()
     assert dog.returncode == 0, err
+
+
+def test_the_ros_graph_says_whether_the_base_reads_the_commands_and_as_what():
+    """``sim ros-robot`` announces itself as a TurtleBot3 does (turtlebot3_node subscribes to
+    /cmd_vel); a publisher of the wrong type, or a topic nobody reads, is named."""
+    from sim.ros_robot import SimRosRobot
+    from ugv_stack.bridge.rmw_zenoh import CMD_TYPES, cmd_subscription_problem, graph_entities
+    from ugv_stack.field import DEMO_FIELD, load_field
+    from ugv_stack.messages import Pose2D
+
+    port = free_port()
+    endpoint = f"tcp/127.0.0.1:{port}"
+    robot_s = open_session(make_config(listen=[endpoint]))
+    me = open_session(make_config(connect=[endpoint]))
+    stamped, plain = CMD_TYPES["stamped"], CMD_TYPES["plain"]
+    try:
+        problem = cmd_subscription_problem(me, 0, "/cmd_vel", stamped, timeout=0.5)
+        assert problem.startswith("no subscriber of /cmd_vel in ROS domain 0")
+        robot = SimRosRobot(robot_s, load_field(DEMO_FIELD), start=Pose2D(1.0, 1.0, 0.0),
+                            cmd_type=plain)  # fmt: skip
+        dog = CmdWatchdog(me, cmd_type=stamped)  # a watchdog's subscription is not a base
+        try:
+            time.sleep(0.3)
+            subs = graph_entities(me, 0, "MS", "/cmd_vel")
+            assert ("turtlebot3_node", "", "geometry_msgs::msg::dds_::Twist_") in subs
+            assert {n for n, _, _ in graph_entities(me, 0, "MP", "/scan")} == {"ld08_driver"}
+            problem = cmd_subscription_problem(me, 0, "/cmd_vel", stamped)
+            assert "subscribed as geometry_msgs::msg::dds_::Twist_ by turtlebot3_node" in problem
+            assert problem.endswith("use --cmd-type plain")
+            assert cmd_subscription_problem(me, 0, "/cmd_vel", plain) == ""
+            assert cmd_subscription_problem(me, 3, "/cmd_vel", plain).startswith("no subscriber")
+        finally:
+            dog.close()
+            robot.stop()
+    finally:
+        me.close()
+        robot_s.close()
+
+
+def test_the_watchdog_warns_when_the_base_reads_another_command_type():
+    from sim.ros_robot import SimRosRobot
+    from ugv_stack.bridge.rmw_zenoh import CMD_TYPES
+    from ugv_stack.field import DEMO_FIELD, load_field
+    from ugv_stack.messages import Pose2D
+
+    port = free_port()
+    endpoint = f"tcp/127.0.0.1:{port}"
+    session = open_session(make_config(listen=[endpoint]))
+    robot = SimRosRobot(session, load_field(DEMO_FIELD), start=Pose2D(1.0, 1.0, 0.0),
+                        cmd_type=CMD_TYPES["plain"])  # fmt: skip
+    try:
+        out = subprocess.run(
+            [sys.executable, "-m", "ugv_stack.cli", "watchdog", "--ros-connect", endpoint,
+             "--duration", "3.5"],
+            capture_output=True, text=True, timeout=30,
+        )  # fmt: skip
+    finally:
+        robot.stop()
+        session.close()
+    assert out.returncode == 0, out.stderr
+    lines = [json.loads(line) for line in out.stdout.strip().splitlines()]
+    warning = [e for e in lines if e["event"] == "warning"]
+    assert len(warning) == 1 and warning[0]["reason"].endswith("use --cmd-type plain"), lines
+    assert "warning:" in out.stderr and "--cmd-type plain" in out.stderr
+    assert lines[-1]["event"] == "stopped"

@@ -149,6 +149,7 @@ def test_the_onboard_service_drives_a_ros_robot_with_goals_from_the_ground_stati
                 outs.append(p.communicate(timeout=30))
     stopped = json.loads(outs[0][0].strip().splitlines()[-1])
     assert service.returncode == 0 and stopped["event"] == "stopped", outs[0][1][-2000:]
+    assert "warning" not in outs[0][1], outs[0][1]  # the robot reads /cmd_vel as TwistStamped
     assert not stopped["ros"]["malformed"] and stopped["ros"]["received"]["/scan"] > 5
     report = json.loads((tmp_path / "out" / "report.json").read_text())
     assert report["robot"] == "ros" and report["sprayed"] == 1
@@ -281,3 +282,43 @@ def test_goals_wait_while_the_scans_do_not_match_the_map_at_the_given_start():
         robot.stop()
         onboard_session.close()
         robot_session.close()
+
+
+def test_the_service_says_when_the_robot_reads_cmd_vel_as_another_type(tmp_path):
+    """A robot brought up without ``enable_stamped_cmd_vel`` reads Twist: the service's
+    TwistStamped commands would go to nobody, and it says so once the robot is up."""
+    import signal
+    import subprocess
+    import sys
+
+    cli = [sys.executable, "-m", "ugv_stack.cli"]
+    key = tmp_path / "ugv1.key"
+    subprocess.run([*cli, "ground", "keygen", "--out", str(key)], check=True, timeout=30)
+    ros, link = free_port(), free_port()
+    robot = subprocess.Popen(
+        [*cli, "sim", "ros-robot", "--listen", f"tcp/127.0.0.1:{ros}", "--cmd-type", "plain"],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    service = None
+    try:
+        assert '"ready"' in robot.stdout.readline()
+        service = subprocess.Popen(
+            [*cli, "run", "--ros", "--ros-connect", f"tcp/127.0.0.1:{ros}",
+             "--listen", f"tcp/127.0.0.1:{link}", "--db", str(tmp_path / "q.db"),
+             "--key", str(key)],
+            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        )  # fmt: skip
+        deadline, err = time.monotonic() + 30.0, ""
+        while time.monotonic() < deadline:
+            line = service.stderr.readline()
+            err += line
+            if "warning" in line or not line:
+                break
+    finally:
+        for p in (service, robot):
+            if p is not None and p.poll() is None:
+                p.send_signal(signal.SIGINT)
+            if p is not None:
+                p.communicate(timeout=30)
+    assert "/cmd_vel is subscribed as geometry_msgs::msg::dds_::Twist_" in err, err
+    assert "use --cmd-type plain" in err

@@ -37,6 +37,7 @@ from dataclasses import dataclass, field
 from ugv_stack.bridge.rmw_zenoh import (
     CMD_TOPIC,
     GID_LEN,
+    WATCHDOG_NODE,
     RosCodec,
     TopicSpec,
     attachment,
@@ -52,7 +53,7 @@ TIMEOUT_S = 0.5  # silence on /cmd_vel that stops the base [s] (the service send
 MIN_TIMEOUT_S = 0.2  # shorter would put zeros between a live service's commands [s]
 PERIOD_S = 0.1  # zero commands are sent this often while stopping [s]
 HOLD_S = 2.0  # and for this long after the silence began [s]; then the base holds zero
-NODE = "cmd_vel_watchdog"
+NODE = WATCHDOG_NODE
 WATCHDOG_GID_PREFIX = b"ugvWD"  # the first bytes of every watchdog's GID (the rest random)
 
 

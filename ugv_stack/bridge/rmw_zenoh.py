@@ -183,6 +183,57 @@ def entity_token(
     )
 
 
+WATCHDOG_NODE = "cmd_vel_watchdog"  # ugv-stack watchdog's node name (not the base)
+
+
+def graph_entities(
+    session, domain: int, kind: str, topic: str, timeout: float = 1.0
+) -> list[tuple[str, str, str]]:
+    """(node, namespace, DDS type name) of every publisher (``kind`` "MP") or subscription
+    ("MS") of ``topic`` (namespaced, e.g. ``/robot1/cmd_vel``) in domain ``domain`` of the ROS
+    graph, from its liveliness tokens: what ``ros2 topic info`` lists."""
+    if kind not in ("MP", "MS"):
+        raise ValueError(f"entity kind {kind!r}: expected MP or MS")
+    key = f"@ros2_lv/{int(domain)}/*/*/*/{kind}/*/*/*/{mangle(topic)}/*/*/*"
+    out = []
+    for reply in session.liveliness().get(key, timeout=timeout):
+        ok = getattr(reply, "ok", None)
+        if ok is None:
+            continue
+        parts = str(ok.key_expr).split("/")  # @ros2_lv dom zid nid eid kind enc ns node topic type
+        if len(parts) >= 11:
+            ns = "" if parts[7] == "%" else parts[7].replace("%", "/")
+            out.append((parts[8], ns, parts[10]))
+    return out
+
+
+def cmd_subscription_problem(
+    session, domain: int, topic: str, msgtype: str, timeout: float = 1.0
+) -> str:
+    """Why commands on ``topic`` as ``msgtype`` may reach no base: "" when a subscription with
+    that type is in the graph (a watchdog's does not count); otherwise one line saying that no
+    one subscribes, or with which type the base does (what ``--cmd-type`` must say)."""
+    subs = [
+        e for e in graph_entities(session, domain, "MS", topic, timeout) if e[0] != WATCHDOG_NODE
+    ]
+    want = dds_type_name(msgtype)
+    if any(t == want for _, _, t in subs):
+        return ""
+    if not subs:
+        return (
+            f"no subscriber of {topic} in ROS domain {domain} (is the base up, and are "
+            "--domain and --namespace right?)"
+        )
+    others = sorted({t for _, _, t in subs})
+    hint = {dds_type_name(v): k for k, v in CMD_TYPES.items()}
+    fix = ", ".join(f"--cmd-type {hint[t]}" for t in others if t in hint)
+    return (
+        f"{topic} is subscribed as {', '.join(others)} by "
+        f"{', '.join(sorted({n for n, _, _ in subs}))}, not as {want}"
+        + (f": use {fix}" if fix else "")
+    )
+
+
 _INFINITE = (9223372036, 854775807)  # rmw's "infinite" duration as rosbag2 writes it (s, ns)
 
 

@@ -205,6 +205,42 @@ def connect_router(a: argparse.Namespace, endpoints: list[str], stop: threading.
     return session
 
 
+GRAPH_CHECK_S = 2.0  # the ROS graph is looked at this often [s] ...
+GRAPH_WAIT_S = 30.0  # ... and "nobody subscribes" is said once it lasted this long [s]
+
+
+def check_cmd_subscribers_later(
+    session, domain: int, topic: str, msgtype: str, stop: threading.Event, report=None
+) -> None:
+    """On a thread: warn once on stderr (and through ``report``, as a ``warning`` JSON line)
+    when no base subscribes to ``topic`` as ``msgtype`` in the ROS graph, the commands going
+    to nobody: at once when the base subscribes with another type (a wrong --cmd-type), after
+    GRAPH_WAIT_S when nobody subscribes (the base not up, a wrong --namespace or --domain)."""
+    from ugv_stack.bridge.rmw_zenoh import cmd_subscription_problem
+
+    def check() -> None:
+        waited = 0.0
+        while not stop.wait(GRAPH_CHECK_S):
+            waited += GRAPH_CHECK_S
+            try:
+                problem = cmd_subscription_problem(session, domain, topic, msgtype)
+            except Exception:  # noqa: BLE001 - a closing session: nothing to say
+                return
+            if not problem:
+                return
+            if problem.startswith("no subscriber") and waited < GRAPH_WAIT_S:
+                continue
+            if report is not None:
+                report("warning", reason=problem)
+            try:
+                print(f"ugv-stack: warning: {problem}", file=sys.stderr, flush=True)
+            except (OSError, ValueError):
+                pass
+            return
+
+    threading.Thread(target=check, name="ros-graph-check", daemon=True).start()
+
+
 def _open_ros(a: argparse.Namespace, stop: threading.Event):
     """(zenoh session, bridge) to the ROS 2 robot, once its router answers; (None, None) when
     ``stop`` is set before it does."""
@@ -336,7 +372,7 @@ def _run(a: argparse.Namespace) -> int:
         raise
     queue = handle.queue
     resumed = queue.active()
-    warned_lag = warned_tap = warned_wait = False
+    warned_lag = warned_tap = warned_wait = graph_checked = False
     waiting_since: float | None = None
     try:
         while not stop.is_set():
@@ -384,6 +420,12 @@ def _run(a: argparse.Namespace) -> int:
                 safety="off" if out.decision is None else out.decision.rule,
             )
             if a.ros:
+                if session.anchored and not graph_checked:  # the robot is up: is /cmd_vel read?
+                    graph_checked = True
+                    c = bridge.cmd
+                    check_cmd_subscribers_later(
+                        bridge.session, bridge.domain, c.name, c.msgtype, stop
+                    )
                 st = session.runtime.last_state
                 telemetry["speed"] = None if st is None else round(st.v, 3)
                 if bridge.tap_error and not warned_tap:

@@ -130,7 +130,12 @@ def _run(a: argparse.Namespace) -> int:
     from ugv_stack.bridge.cmd_watchdog import CmdWatchdog, WatchdogCounters
     from ugv_stack.bridge.rmw_zenoh import CMD_TYPES, check_namespace
     from ugv_stack.bridge.zenoh_session import check_endpoint
-    from ugv_stack.commands.onboard import ROS_ROUTER, connect_router, ros_domain
+    from ugv_stack.commands.onboard import (
+        ROS_ROUTER,
+        check_cmd_subscribers_later,
+        connect_router,
+        ros_domain,
+    )
 
     domain = ros_domain(a.domain)
     try:
@@ -166,6 +171,9 @@ def _run(a: argparse.Namespace) -> int:
                 raise UserError(str(e)) from None
             counters = dog.counters
             report("ready", domain=domain, topic=dog.spec.name, timeout_s=a.timeout, hold_s=a.hold)
+            check_cmd_subscribers_later(
+                session, domain, dog.spec.name, dog.spec.msgtype, stop, report=report
+            )
             try:
                 dog.run(stop)
             finally:
