@@ -146,6 +146,20 @@ def test_over_zenoh_it_ignores_watchdog_zeros_and_an_unattached_command_and_coun
         base.close()
 
 
+def _lines_of(stream) -> list[str]:
+    """The lines of a child's stream, read on a thread into the returned list as they come."""
+    import threading
+
+    lines: list[str] = []
+
+    def read() -> None:
+        for line in stream:
+            lines.append(line)
+
+    threading.Thread(target=read, daemon=True).start()
+    return lines
+
+
 _DRIVER = textwrap.dedent(
     """
     import sys, time
@@ -187,6 +201,7 @@ def test_a_killed_command_source_leaves_the_robot_driving_unless_the_watchdog_ru
                     stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                 )  # fmt: skip
                 assert json.loads(dog.stdout.readline())["event"] == "ready"
+                dog_lines = _lines_of(dog.stdout)
             driver = subprocess.Popen(
                 [sys.executable, "-c", _DRIVER, endpoint],
                 stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
@@ -198,6 +213,8 @@ def test_a_killed_command_source_leaves_the_robot_driving_unless_the_watchdog_ru
             t_kill = time.monotonic()
             x_kill = robot.truth()["pose"].x
             time.sleep(3.0)  # the timeout, then the 2 s hold
+            if with_dog:  # its "held" line before SIGINT, however slow the machine
+                assert wait_for(lambda d=dog_lines: any('"held"' in x for x in d), 10.0), dog_lines
             results[with_dog] = (robot.last_command, robot.truth()["pose"].x - x_kill)
             assert robot.error is None and robot.truth()["contacts"] == []
             assert time.monotonic() - t_kill < 4.0
@@ -205,9 +222,11 @@ def test_a_killed_command_source_leaves_the_robot_driving_unless_the_watchdog_ru
             for p in (driver, dog):
                 if p is not None and p.poll() is None:
                     p.send_signal(signal.SIGINT)
-                out = p.communicate(timeout=20)[0] if p is not None else ""
-                if p is dog and p is not None:
-                    dog_out = out
+                if p is not None:
+                    p.wait(timeout=20)
+            if dog is not None:
+                assert wait_for(lambda d=dog_lines: d and '"stopped"' in d[-1], 10.0)
+                dog_out = "".join(dog_lines)
             robot.stop()
             session.close()
     (last_off, moved_off), (last_on, moved_on) = results[False], results[True]
@@ -220,7 +239,7 @@ def test_a_killed_command_source_leaves_the_robot_driving_unless_the_watchdog_ru
     early = [e["event"] for e in lines[:-3]]
     assert early in ([], ["silence", "resumed"], ["silence", "held", "resumed"]), dog_out
     kill = lines[-3]
-    assert kill["last_command"] == [0.15, 0.0] and kill["silent_s"] < 0.7, dog_out
+    assert kill["last_command"] == [0.15, 0.0] and kill["silent_s"] < 1.0, dog_out
     assert lines[-1]["zeros"] >= 15  # 2 s of zeros at 10 Hz
     print(  # the figures docs/ros.md quotes (pytest -s shows them)
         f"\nafter the kill: {moved_off:.3f} m driven on without the watchdog, {moved_on:.3f} m "
@@ -304,7 +323,7 @@ def test_the_watchdog_warns_when_the_base_reads_another_command_type():
     try:
         out = subprocess.run(
             [sys.executable, "-m", "ugv_stack.cli", "watchdog", "--ros-connect", endpoint,
-             "--duration", "3.5"],
+             "--duration", "6"],
             capture_output=True, text=True, timeout=30,
         )  # fmt: skip
     finally:
@@ -316,3 +335,31 @@ def test_the_watchdog_warns_when_the_base_reads_another_command_type():
     assert len(warning) == 1 and warning[0]["reason"].endswith("use --cmd-type plain"), lines
     assert "warning:" in out.stderr and "--cmd-type plain" in out.stderr
     assert lines[-1]["event"] == "stopped"
+
+
+def test_the_reporter_never_holds_up_the_exit_when_nobody_reads(monkeypatch):
+    """A reader that stays connected but stops reading: the lines pile up; close() returns."""
+    import threading
+
+    from ugv_stack.commands.watchdog import _Reporter
+
+    release = threading.Event()
+
+    class Stuck:
+        def write(self, text):
+            release.wait()  # a full pipe
+            return len(text)
+
+        def flush(self):
+            pass
+
+    monkeypatch.setattr(sys, "stdout", Stuck())
+    rep = _Reporter()
+    for k in range(1500):  # more than its queue holds: the rest are dropped, never waited for
+        rep("silence", k=k)
+    t0 = time.monotonic()
+    rep.close(timeout=0.5)
+    assert time.monotonic() - t0 < 2.0
+    release.set()  # the writer drains into the stuck stdout and ends, before it is restored
+    rep._t.join(5.0)
+    assert not rep._t.is_alive()

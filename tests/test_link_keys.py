@@ -117,6 +117,10 @@ def test_keys_and_session_config():
         with pytest.raises(UserError, match="HOST:PORT"):  # zenoh would retry these forever
             make_config(connect=[bad])
     assert make_config(listen=["tcp/127.0.0.1:0"])  # any free port, to listen
+    with pytest.raises(UserError, match="protocol 'tpc' is not one of"):
+        make_config(connect=["tpc/127.0.0.1:7447"])
+    for ok in ("tcp/[::1]:7447", "tls/robot.local:7447", "udp/10.0.0.2:7447?rel=0"):
+        assert make_config(connect=[ok])
     with pytest.raises(UserError, match="not found"):
         make_config(config_file="/nonexistent.json5")
 

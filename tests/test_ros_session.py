@@ -149,7 +149,8 @@ def test_the_onboard_service_drives_a_ros_robot_with_goals_from_the_ground_stati
                 outs.append(p.communicate(timeout=30))
     stopped = json.loads(outs[0][0].strip().splitlines()[-1])
     assert service.returncode == 0 and stopped["event"] == "stopped", outs[0][1][-2000:]
-    assert "warning" not in outs[0][1], outs[0][1]  # the robot reads /cmd_vel as TwistStamped
+    err = outs[0][1]  # the robot reads /cmd_vel as TwistStamped: no graph warning
+    assert "subscribed as" not in err and "no subscriber" not in err, err
     assert not stopped["ros"]["malformed"] and stopped["ros"]["received"]["/scan"] > 5
     report = json.loads((tmp_path / "out" / "report.json").read_text())
     assert report["robot"] == "ros" and report["sprayed"] == 1
@@ -308,12 +309,14 @@ def test_the_service_says_when_the_robot_reads_cmd_vel_as_another_type(tmp_path)
              "--key", str(key)],
             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
         )  # fmt: skip
-        deadline, err = time.monotonic() + 30.0, ""
-        while time.monotonic() < deadline:
-            line = service.stderr.readline()
-            err += line
-            if "warning" in line or not line:
-                break
+        import threading
+
+        lines: list[str] = []
+        threading.Thread(target=lambda: lines.extend(service.stderr), daemon=True).start()
+        deadline = time.monotonic() + 40.0
+        while time.monotonic() < deadline and not any("--cmd-type" in x for x in lines):
+            time.sleep(0.2)
+        err = "".join(lines)
     finally:
         for p in (service, robot):
             if p is not None and p.poll() is None:

@@ -214,13 +214,12 @@ class CmdWatchdog:
 
     def step(self) -> bool:
         """One decision now; publishes a zero when it says so, before anything else (reporting
-        the events cannot delay or prevent it). True if one was sent. A command that arrives
-        between the decision and the send is followed by this one zero, then rules again."""
-        with self._lock:
+        the events cannot delay or prevent it). True if one was sent."""
+        with self._lock:  # decided and sent together: no command can slip in between
             send = self.core.tick(self.clock())
             events, self.core.events = self.core.events, []
-        if send:
-            self._send_zero()
+            if send:  # (our own zero's callback returns before taking the lock)
+                self._send_zero()
         for e in events:
             if e.kind == "silence":
                 self.counters.stops += 1

@@ -32,6 +32,7 @@ def zenoh_message(e: BaseException) -> str:
 
 
 _IP_PROTOCOLS = ("tcp", "udp", "tls", "quic", "ws")
+PROTOCOLS = (*_IP_PROTOCOLS, "unixsock-stream")  # the transports this zenoh build has
 _ENDPOINT = re.compile(r"^([a-z][a-z0-9-]*)/([^?#]+)(?:[?#].*)?$")
 
 
@@ -45,10 +46,17 @@ def check_endpoint(endpoint: str, *, listening: bool = False) -> str:
             f"endpoint {endpoint!r}: expected PROTOCOL/ADDRESS, e.g. tcp/127.0.0.1:7447"
         )
     proto, addr = m.groups()
+    if proto not in PROTOCOLS:
+        raise UserError(
+            f"endpoint {endpoint!r}: protocol {proto!r} is not one of {', '.join(PROTOCOLS)}"
+        )
     if proto in _IP_PROTOCOLS:
         host, sep, port = addr.rpartition(":")
         low = 0 if listening else 1
-        if not sep or not host or not port.isdigit() or not low <= int(port) <= 65535:
+        if (
+            not (sep and host and port.isascii() and port.isdigit())
+            or not low <= int(port) <= 65535
+        ):
             raise UserError(
                 f"endpoint {endpoint!r}: expected {proto}/HOST:PORT with a port of {low}-65535"
             )

@@ -212,14 +212,25 @@ GRAPH_WAIT_S = 30.0  # ... and "nobody subscribes" is said once it lasted this l
 def check_cmd_subscribers_later(
     session, domain: int, topic: str, msgtype: str, stop: threading.Event, report=None
 ) -> None:
-    """On a thread: warn once on stderr (and through ``report``, as a ``warning`` JSON line)
-    when no base subscribes to ``topic`` as ``msgtype`` in the ROS graph, the commands going
-    to nobody: at once when the base subscribes with another type (a wrong --cmd-type), after
-    GRAPH_WAIT_S when nobody subscribes (the base not up, a wrong --namespace or --domain)."""
+    """On a thread: warn on stderr (and through ``report``, as a ``warning`` JSON line) when
+    no base subscribes to ``topic`` as ``msgtype`` in the ROS graph, the commands going to
+    nobody: at once when the base subscribes with another type (a wrong --cmd-type), after
+    GRAPH_WAIT_S when nobody subscribes (the base not up, a wrong --namespace or --domain).
+    It keeps looking every GRAPH_CHECK_S and says so (a ``note``) once the base reads it."""
     from ugv_stack.bridge.rmw_zenoh import cmd_subscription_problem
 
+    def say(kind: str, text: str) -> None:
+        if stop.is_set():  # nothing after the process's last words
+            return
+        if report is not None:
+            report(kind, reason=text)
+        try:
+            print(f"ugv-stack: {kind}: {text}", file=sys.stderr, flush=True)
+        except (OSError, ValueError):
+            pass
+
     def check() -> None:
-        waited = 0.0
+        waited, said = 0.0, ""
         while not stop.wait(GRAPH_CHECK_S):
             waited += GRAPH_CHECK_S
             try:
@@ -227,16 +238,14 @@ def check_cmd_subscribers_later(
             except Exception:  # noqa: BLE001 - a closing session: nothing to say
                 return
             if not problem:
+                if said:  # the base came up (or was fixed) after the warning
+                    say("note", f"{topic} is now read as {msgtype}")
                 return
             if problem.startswith("no subscriber") and waited < GRAPH_WAIT_S:
                 continue
-            if report is not None:
-                report("warning", reason=problem)
-            try:
-                print(f"ugv-stack: warning: {problem}", file=sys.stderr, flush=True)
-            except (OSError, ValueError):
-                pass
-            return
+            if problem != said:
+                said = problem
+                say("warning", problem)
 
     threading.Thread(target=check, name="ros-graph-check", daemon=True).start()
 

@@ -120,7 +120,19 @@ class _Reporter:
                 self.broken = True
 
     def close(self, timeout: float = 2.0) -> None:
-        self._q.put(None)
+        """Let the writer finish what it can within ``timeout`` [s]; never blocks longer (a
+        reader that stopped reading must not hold up the exit)."""
+        import queue
+
+        while True:
+            try:
+                self._q.put_nowait(None)
+                break
+            except queue.Full:
+                try:
+                    self._q.get_nowait()  # drop the oldest line to make room for the end
+                except queue.Empty:
+                    pass
         self._t.join(timeout)
 
 
@@ -152,8 +164,10 @@ def _run(a: argparse.Namespace) -> int:
         timer.daemon = True
         timer.start()
     counters = WatchdogCounters()
+    started = False  # a failed start (a bad config file) prints its error, not "stopped"
     try:
         session = connect_router(a, endpoints, stop)
+        started = True
         if session is None:
             return 0
         try:
@@ -184,15 +198,16 @@ def _run(a: argparse.Namespace) -> int:
         for sig, handler in previous.items():
             signal.signal(sig, handler)
         c = counters
-        report(
-            "stopped",
-            run_s=round(time.monotonic() - t0, 1),
-            commands=c.commands,
-            malformed=c.malformed,
-            bad_commands=c.bad_commands,
-            stops=c.stops,
-            zeros=c.zeros,
-        )
+        if started:  # the final line, also when stopped while waiting for the router
+            report(
+                "stopped",
+                run_s=round(time.monotonic() - t0, 1),
+                commands=c.commands,
+                malformed=c.malformed,
+                bad_commands=c.bad_commands,
+                stops=c.stops,
+                zeros=c.zeros,
+            )
         report.close()
     return 0
 
