@@ -82,3 +82,25 @@ def ground(endpoint: str, key: Path, timeout_s: float = 3.0):
     finally:
         client.close()
         session.close()
+
+
+def lines_of(stream) -> list[str]:
+    """The lines of a child's stream, read on a thread into the returned list as they come
+    (a test then waits on the list, never on a blocking read)."""
+    import threading
+
+    lines: list[str] = []
+    threading.Thread(target=lambda: lines.extend(stream), daemon=True).start()
+    return lines
+
+
+def interrupt(*procs, timeout: float = 30.0) -> None:
+    """SIGINT each child still running, in order, and wait for it to end."""
+    import signal
+
+    for p in procs:
+        if p is None:
+            continue
+        if p.poll() is None:
+            p.send_signal(signal.SIGINT)
+        p.wait(timeout=timeout)

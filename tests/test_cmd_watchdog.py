@@ -12,7 +12,7 @@ import textwrap
 import time
 
 import pytest
-from link_support import wait_for
+from link_support import interrupt, lines_of, wait_for
 
 from ugv_stack.bridge.cmd_watchdog import CmdWatchdog, WatchdogCore
 from ugv_stack.bridge.link_process import free_port
@@ -146,20 +146,6 @@ def test_over_zenoh_it_ignores_watchdog_zeros_and_an_unattached_command_and_coun
         base.close()
 
 
-def _lines_of(stream) -> list[str]:
-    """The lines of a child's stream, read on a thread into the returned list as they come."""
-    import threading
-
-    lines: list[str] = []
-
-    def read() -> None:
-        for line in stream:
-            lines.append(line)
-
-    threading.Thread(target=read, daemon=True).start()
-    return lines
-
-
 _DRIVER = textwrap.dedent(
     """
     import sys, time
@@ -201,7 +187,7 @@ def test_a_killed_command_source_leaves_the_robot_driving_unless_the_watchdog_ru
                     stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                 )  # fmt: skip
                 assert json.loads(dog.stdout.readline())["event"] == "ready"
-                dog_lines = _lines_of(dog.stdout)
+                dog_lines = lines_of(dog.stdout)
             driver = subprocess.Popen(
                 [sys.executable, "-c", _DRIVER, endpoint],
                 stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
@@ -219,11 +205,7 @@ def test_a_killed_command_source_leaves_the_robot_driving_unless_the_watchdog_ru
             assert robot.error is None and robot.truth()["contacts"] == []
             assert time.monotonic() - t_kill < 4.0
         finally:
-            for p in (driver, dog):
-                if p is not None and p.poll() is None:
-                    p.send_signal(signal.SIGINT)
-                if p is not None:
-                    p.wait(timeout=20)
+            interrupt(driver, dog)
             if dog is not None:
                 assert wait_for(lambda d=dog_lines: d and '"stopped"' in d[-1], 10.0)
                 dog_out = "".join(dog_lines)

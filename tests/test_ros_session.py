@@ -288,9 +288,10 @@ def test_goals_wait_while_the_scans_do_not_match_the_map_at_the_given_start():
 def test_the_service_says_when_the_robot_reads_cmd_vel_as_another_type(tmp_path):
     """A robot brought up without ``enable_stamped_cmd_vel`` reads Twist: the service's
     TwistStamped commands would go to nobody, and it says so once the robot is up."""
-    import signal
     import subprocess
     import sys
+
+    from link_support import interrupt, lines_of
 
     cli = [sys.executable, "-m", "ugv_stack.cli"]
     key = tmp_path / "ugv1.key"
@@ -309,19 +310,12 @@ def test_the_service_says_when_the_robot_reads_cmd_vel_as_another_type(tmp_path)
              "--key", str(key)],
             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
         )  # fmt: skip
-        import threading
-
-        lines: list[str] = []
-        threading.Thread(target=lambda: lines.extend(service.stderr), daemon=True).start()
+        lines = lines_of(service.stderr)
         deadline = time.monotonic() + 40.0
         while time.monotonic() < deadline and not any("--cmd-type" in x for x in lines):
             time.sleep(0.2)
         err = "".join(lines)
     finally:
-        for p in (service, robot):
-            if p is not None and p.poll() is None:
-                p.send_signal(signal.SIGINT)
-            if p is not None:
-                p.communicate(timeout=30)
+        interrupt(service, robot)
     assert "/cmd_vel is subscribed as geometry_msgs::msg::dds_::Twist_" in err, err
     assert "use --cmd-type plain" in err
