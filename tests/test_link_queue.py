@@ -120,3 +120,21 @@ def test_not_a_database_is_a_user_error(tmp_path):
     con.close()
     with pytest.raises(UserError, match="schema 99"):
         GoalQueue(tmp_path / "other.db")
+
+
+def test_the_anchor_for_a_restart_is_kept_across_reopening(tmp_path):
+    from ugv_stack.messages import Pose2D
+
+    path = tmp_path / "q.db"
+    with GoalQueue(path) as q:
+        assert q.load_anchor() is None
+        q.save_anchor(Pose2D(1.0, 2.0, 0.5), Pose2D(0.3, -0.1, 0.2), now=10.0)
+        q.save_anchor(Pose2D(1.1, 2.0, 0.5), Pose2D(0.4, -0.1, 0.2), now=11.0)  # the newest wins
+    with GoalQueue(path) as q:
+        assert q.load_anchor() == (Pose2D(1.1, 2.0, 0.5), Pose2D(0.4, -0.1, 0.2), 11.0)
+    db = sqlite3.connect(str(path))  # a damaged value is "no anchor", not a crash
+    db.execute("UPDATE meta SET value='{\"odom\": 1}' WHERE key='anchor'")
+    db.commit()
+    db.close()
+    with GoalQueue(path) as q:
+        assert q.load_anchor() is None

@@ -285,6 +285,50 @@ def test_goals_wait_while_the_scans_do_not_match_the_map_at_the_given_start():
         robot_session.close()
 
 
+def test_a_restarted_session_takes_the_saved_anchor_back_while_the_odometry_continues():
+    """What ``run --start resume`` does: the anchor a session saved puts a new session's robot
+    where it is (ready at once, the scans match); if the robot's odometry does not continue the
+    saved one (turtlebot3_node restarted too), the anchor is refused and goals wait, saying why."""
+    from sim.ros_robot import SimRosRobot
+    from ugv_stack.perception.localise import compose
+
+    fm = load_field(DEMO_FIELD)
+    port = free_port()
+    robot_session = open_session(make_config(listen=[f"tcp/127.0.0.1:{port}"]))
+    onboard_session = open_session(make_config(connect=[f"tcp/127.0.0.1:{port}"]))
+    robot = SimRosRobot(robot_session, fm, start=START, mode="static").start()
+
+    def run(session, seconds=6.0):
+        deadline = time.monotonic() + seconds
+        while time.monotonic() < deadline and not session.ready():
+            session.step()
+            time.sleep(0.1)
+
+    try:
+        bridge = RmwZenohBridge(onboard_session)
+        first = RosSession(fm, OnnxPolicy(), bridge, start=START)
+        run(first)
+        assert first.ready(), first.not_ready_reason()
+        saved = (first.runtime.map_from_odom, first.runtime.ekf.pose())
+        bridge.close()
+        for odom, ok in ((saved[1], True), (Pose2D(saved[1].x + 1.0, saved[1].y, 0.0), False)):
+            bridge = RmwZenohBridge(onboard_session)
+            mo = saved[0]
+            again = RosSession(fm, OnnxPolicy(), bridge, start=compose(mo, odom), resume=(mo, odom))
+            run(again, 3.0)
+            assert again.ready() == ok and again.anchored == ok, again.not_ready_reason()
+            if ok:  # the saved anchor, then the map match's small corrections
+                now = again.runtime.map_from_odom
+                assert math.hypot(now.x - mo.x, now.y - mo.y) < 0.01
+            else:
+                assert "did turtlebot3_node restart" in again.not_ready_reason()
+            bridge.close()
+    finally:
+        robot.stop()
+        onboard_session.close()
+        robot_session.close()
+
+
 def test_the_service_says_when_the_robot_reads_cmd_vel_as_another_type(tmp_path):
     """A robot brought up without ``enable_stamped_cmd_vel`` reads Twist: the service's
     TwistStamped commands would go to nobody, and it says so once the robot is up."""
@@ -319,3 +363,69 @@ def test_the_service_says_when_the_robot_reads_cmd_vel_as_another_type(tmp_path)
         interrupt(service, robot)
     assert "/cmd_vel is subscribed as geometry_msgs::msg::dds_::Twist_" in err, err
     assert "use --cmd-type plain" in err
+
+
+def test_a_killed_service_restarted_with_start_resume_finishes_the_goal(tmp_path):
+    """The crash path on a ROS robot, with the commands a user runs: ``sim ros-robot``,
+    ``watchdog``, ``run --ros`` driving a goal; the service is killed (SIGKILL) half-way, the
+    watchdog stops the robot, and ``run --ros --start resume`` takes the saved anchor and the
+    active goal back from the queue and sprays it."""
+    import json
+    import signal
+    import subprocess
+    import sys
+
+    from link_support import interrupt, lines_of, wait_for
+
+    cli = [sys.executable, "-m", "ugv_stack.cli"]
+    key = tmp_path / "ugv1.key"
+    subprocess.run([*cli, "ground", "keygen", "--out", str(key)], check=True, timeout=30)
+    ros, link = free_port(), free_port()
+    router = ["--ros-connect", f"tcp/127.0.0.1:{ros}"]
+    run = [*cli, "run", "--ros", *router, "--listen", f"tcp/127.0.0.1:{link}",
+           "--db", str(tmp_path / "q.db"), "--key", str(key)]  # fmt: skip
+
+    def watch() -> str:
+        return subprocess.run(
+            [*cli, "ground", "watch", "--robot", "ugv1", "--once",
+             "--connect", f"tcp/127.0.0.1:{link}"],
+            capture_output=True, text=True, timeout=30,
+        ).stdout  # fmt: skip
+
+    robot = dog = first = again = None
+    try:
+        robot = subprocess.Popen(
+            [*cli, "sim", "ros-robot", "--listen", f"tcp/127.0.0.1:{ros}"],
+            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        )  # fmt: skip
+        assert '"ready"' in robot.stdout.readline()
+        dog = subprocess.Popen([*cli, "watchdog", *router], stdout=subprocess.PIPE,
+                               stderr=subprocess.PIPE, text=True)  # fmt: skip
+        dog_lines = lines_of(dog.stdout)
+        first = subprocess.Popen(run, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        assert json.loads(first.stdout.readline())["event"] == "ready"
+        sent = subprocess.run(
+            [*cli, "ground", "send", "--robot", "ugv1", "--connect", f"tcp/127.0.0.1:{link}",
+             "--key", str(key), "--x", "2.7", "--y", "2.8", "--crop-id", "R3-P5"],
+            capture_output=True, text=True, timeout=30,
+        )  # fmt: skip
+        assert sent.returncode == 0 and "accepted" in sent.stdout, sent.stdout + sent.stderr
+        assert wait_for(lambda: "active" in watch(), 20.0, 1.0)
+        time.sleep(6.0)  # driving
+        first.send_signal(signal.SIGKILL)
+        first.wait(timeout=10)
+        assert wait_for(lambda d=dog_lines: any('"silence"' in x for x in d), 5.0), dog_lines
+        again = subprocess.Popen([*run, "--start", "resume"], stdout=subprocess.PIPE,
+                                 stderr=subprocess.PIPE, text=True)  # fmt: skip
+        err = lines_of(again.stderr)
+        out = lines_of(again.stdout)
+        assert wait_for(lambda: any('"resume"' in x for x in out), 30.0), "".join(out + err)
+        assert wait_for(lambda: "sprayed" in watch(), 60.0, 1.0), "".join(out + err)
+    finally:
+        interrupt(again, first, dog)
+        if robot is not None and robot.poll() is None:
+            robot.send_signal(signal.SIGINT)
+        robot_out = robot.communicate(timeout=30)[0] if robot is not None else ""
+    final = json.loads(robot_out.strip().splitlines()[-1])  # where the robot really ended
+    assert math.hypot(final["pose"]["x"] - 2.7, final["pose"]["y"] - 2.8) < 0.2
+    assert final["contacts"] == []

@@ -43,7 +43,13 @@ from ugv_stack.field import FieldMap
 from ugv_stack.global_planner import GlobalPlanner, PlanConfig
 from ugv_stack.messages import Goal, GoalStatus, Imu, Odometry, Pose2D, Scan, Twist
 from ugv_stack.perception.ekf import EstimatedState, OdomEKF
-from ugv_stack.perception.localise import LocaliseConfig, MapMatcher, anchor, apply_step
+from ugv_stack.perception.localise import (
+    LocaliseConfig,
+    MapMatcher,
+    anchor,
+    apply_step,
+    compose,
+)
 from ugv_stack.perception.scan import CleanScan, Sectors, clean_scan, scan_sectors
 from ugv_stack.perception.tracker import PeopleTracker
 from ugv_stack.planning import (
@@ -338,10 +344,7 @@ class Runtime:
             return math.nan, math.nan
 
     def _to_map(self, p: Pose2D) -> Pose2D:
-        m = self.map_from_odom
-        c, s = math.cos(m.yaw), math.sin(m.yaw)
-        yaw = math.atan2(math.sin(p.yaw + m.yaw), math.cos(p.yaw + m.yaw))
-        return Pose2D(m.x + c * p.x - s * p.y, m.y + s * p.x + c * p.y, yaw)
+        return compose(self.map_from_odom, p)
 
     # -- goals --------------------------------------------------------------------------
     def set_goal(self, goal: Goal | None, now: float) -> list[GoalStatus]:

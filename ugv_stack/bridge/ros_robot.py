@@ -58,6 +58,13 @@ class RosResult:
     wall_s: float = 0.0
 
 
+# A saved anchor is taken back only when the robot's first odometry lies this close to the
+# saved odometry pose [m]: saved every second, then the watchdog's 0.5 s and braking, at most
+# 0.22 m/s. (Heading is not compared: the robot may have been turning fast. A wrong anchor that
+# passes shows in the scan-to-map match, and goals wait.)
+RESUME_MAX_M = 0.5
+
+
 class RosSession(GoalSession):
     """The runtime, a :class:`~ugv_stack.bridge.rmw_zenoh.RmwZenohBridge` and the goal in hand.
 
@@ -74,9 +81,13 @@ class RosSession(GoalSession):
         supervisor: bool = True,
         config: RuntimeConfig | None = None,
         clock: Callable[[], float] = time.time,
+        resume: tuple[Pose2D, Pose2D] | None = None,
     ) -> None:
         cfg = replace(config or RuntimeConfig(), use_supervisor=supervisor)
         self.fm, self.bridge, self.clock, self.start = fm, bridge, clock, start
+        # (map -> odom, the odometry pose then) saved by the service before a restart
+        self.resume = resume
+        self.resume_refused = ""
         self.runtime = Runtime(policy, fm, cfg)
         self.anchored = False
         self.last_output: TickOutput | None = None
@@ -112,10 +123,24 @@ class RosSession(GoalSession):
 
     def _anchor(self, m: Odometry) -> None:
         p = m.pose
-        if all(math.isfinite(float(v)) for v in (p.x, p.y, p.yaw)):
-            mo = self.runtime.map_from_odom = map_from_odom(self.start, p)
-            self.anchored = True
-            self._note({"event": "anchor", "map_from_odom": [mo.x, mo.y, mo.yaw]})
+        if not all(math.isfinite(float(v)) for v in (p.x, p.y, p.yaw)):
+            return
+        if self.resume is None:
+            mo = map_from_odom(self.start, p)
+        else:  # the saved anchor holds while the robot's odometry frame is the same one
+            mo, od = self.resume
+            if math.hypot(p.x - od.x, p.y - od.y) > RESUME_MAX_M:
+                self.resume_refused = (
+                    f"the robot's odometry ({p.x:.2f}, {p.y:.2f}, {p.yaw:.2f}) does not continue "
+                    f"the saved ({od.x:.2f}, {od.y:.2f}, {od.yaw:.2f}): did turtlebot3_node "
+                    "restart? Give --start x,y,yaw where the robot stands"
+                )
+                return
+        self.runtime.map_from_odom = mo
+        self.anchored = True
+        self._note(
+            {"event": "anchor", "map_from_odom": [mo.x, mo.y, mo.yaw], "resumed": bool(self.resume)}
+        )
 
     def ready(self) -> bool:
         """Whether a goal may start: the map is anchored, odometry is fresh and (with the
@@ -125,11 +150,16 @@ class RosSession(GoalSession):
     def not_ready_reason(self) -> str:
         """Why a goal may not start yet ("" when it may)."""
         if not self.anchored:
-            return "no odometry from the robot yet"
+            return self.resume_refused or "no odometry from the robot yet"
         if not self.runtime._odom_fresh(self.now):
             return "the robot's odometry is stale"
         if self.runtime.matcher is not None and self.runtime.map_corrections == 0:
             s = self.start
+            if self.resume is not None:
+                return (
+                    f"the scans do not match the field map where the saved anchor puts the robot "
+                    f"({s.x:.2f}, {s.y:.2f}, {s.yaw:.2f}): give --start x,y,yaw where it stands"
+                )
             return (
                 f"the scans do not match the field map at --start ({s.x:g}, {s.y:g}, "
                 f"{s.yaw:g}): is that where the robot stands, on this field?"

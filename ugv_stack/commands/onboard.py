@@ -85,7 +85,12 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--seed", type=nonneg_int, default=0, help="simulation seed")
     p.add_argument("--sim-mode", choices=["static", "dynamic"], default="dynamic")
-    p.add_argument("--start", default="1.1,2.0,0.0", help="start pose x,y,yaw [m, m, rad]")
+    p.add_argument(
+        "--start",
+        default="1.1,2.0,0.0",
+        help="start pose x,y,yaw [m, m, rad]; with --ros, 'resume' takes back the anchor the "
+        "service saved in --db before it stopped (a restart under a running robot)",
+    )
     p.add_argument("--no-supervisor", action="store_true", help="raw policy (benchmarks only)")
     p.add_argument(
         "--realtime", action="store_true", help="pace the simulation at wall-clock speed"
@@ -103,6 +108,7 @@ ROUTER_RETRY_S = 1.0  # between attempts to reach the robot's router [s]
 NOT_READY_WARN_S = 5.0  # say why goals wait once the robot has not been ready this long [s]
 MAX_STAMP_LAG_S = 0.2  # a larger lag between the robot's stamps and this clock gets a warning
 CONTROL_PERIOD_S = 0.1  # the runtime's tick [s]
+ANCHOR_SAVE_S = 1.0  # map -> odom is saved in the queue this often (for --start resume) [s]
 
 
 def field_and_start(a: argparse.Namespace):
@@ -317,7 +323,15 @@ def _run(a: argparse.Namespace) -> int:
     from ugv_stack.goals.signing import default_key_path
     from ugv_stack.policy.onnx_runner import DEFAULT_MODEL, OnnxPolicy
 
-    fm, start = field_and_start(a)
+    resume = a.start == "resume"
+    if resume and not a.ros:
+        raise UserError("--start resume: only with --ros (the simulated robot starts anew)")
+    if resume:  # the saved anchor decides, once the queue is open
+        from ugv_stack.field import load_field
+
+        fm, start = load_field(a.field or DEMO_FIELD), None
+    else:
+        fm, start = field_and_start(a)
     if a.out:  # now, not at shutdown: an unwritable folder must not cost the mission's report
         Path(a.out).mkdir(parents=True, exist_ok=True)
     policy = OnnxPolicy(a.model or DEFAULT_MODEL)
@@ -347,6 +361,19 @@ def _run(a: argparse.Namespace) -> int:
         preempt=a.preempt,
         telemetry_source=lambda: dict(telemetry),
     )
+    resume_anchor = None
+    if resume:
+        from ugv_stack.perception.localise import compose
+
+        saved = handle.queue.load_anchor()
+        if saved is None:
+            handle.close()
+            raise UserError(
+                f"--start resume: {a.db} holds no saved anchor (no service has driven a ROS "
+                "robot from this queue); give --start x,y,yaw"
+            )
+        resume_anchor = saved[:2]
+        start = compose(*resume_anchor)  # where the saved anchor puts the robot
     print(
         json.dumps({"event": "ready", "robot": a.robot, "base": handle.link.keys.base}), flush=True
     )
@@ -361,7 +388,14 @@ def _run(a: argparse.Namespace) -> int:
                 handle.close()
                 print(json.dumps({"event": "stopped", "goals": 0, **counters}), flush=True)
                 return 0
-            session = RosSession(fm, policy, bridge, start=start, supervisor=not a.no_supervisor)
+            session = RosSession(
+                fm,
+                policy,
+                bridge,
+                start=start,
+                supervisor=not a.no_supervisor,
+                resume=resume_anchor,
+            )
             session.note_session(a.field or DEMO_FIELD, a.model or DEFAULT_MODEL)
         else:
             from sim.sil import SilSession
@@ -382,6 +416,7 @@ def _run(a: argparse.Namespace) -> int:
     queue = handle.queue
     resumed = queue.active()
     warned_lag = warned_tap = warned_wait = graph_checked = False
+    anchor_saved_at = -math.inf
     waiting_since: float | None = None
     try:
         while not stop.is_set():
@@ -429,6 +464,14 @@ def _run(a: argparse.Namespace) -> int:
                 safety="off" if out.decision is None else out.decision.rule,
             )
             if a.ros:
+                odom_pose = session.runtime.ekf.pose()
+                if (
+                    session.anchored
+                    and odom_pose is not None
+                    and (time.monotonic() - anchor_saved_at >= ANCHOR_SAVE_S)
+                ):  # for --start resume after a restart
+                    anchor_saved_at = time.monotonic()
+                    queue.save_anchor(session.runtime.map_from_odom, odom_pose)
                 if session.anchored and not graph_checked:  # the robot is up: is /cmd_vel read?
                     graph_checked = True
                     c = bridge.cmd

@@ -190,6 +190,16 @@ def apply_step(
     return Pose2D(x0, y0, math.atan2(math.sin(yaw), math.cos(yaw)))
 
 
+def compose(map_from_odom: Pose2D, odom_pose: Pose2D) -> Pose2D:
+    """``odom_pose`` (odom frame) in the field frame through ``map_from_odom``."""
+    m = map_from_odom
+    c, s = math.cos(m.yaw), math.sin(m.yaw)
+    yaw = math.atan2(math.sin(odom_pose.yaw + m.yaw), math.cos(odom_pose.yaw + m.yaw))
+    return Pose2D(
+        m.x + c * odom_pose.x - s * odom_pose.y, m.y + s * odom_pose.x + c * odom_pose.y, yaw
+    )
+
+
 def anchor(map_pose: Pose2D, odom_pose: Pose2D) -> Pose2D:
     """The ``map -> odom`` transform M with M * ``odom_pose`` = ``map_pose``: where the robot is
     in the field when its odometry says ``odom_pose`` (a start pose, or continuity across an
