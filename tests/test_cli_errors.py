@@ -153,6 +153,8 @@ def test_run_needs_exactly_one_robot_and_keeps_the_ros_routers_port_free(tmp_pat
     ros = [*argv, "--ros", "--listen", "tcp/127.0.0.1:7448"]
     assert main([*ros, "--namespace", "farm/a*"]) == 2
     one_line_error(capsys, "--namespace", "'a*'")
+    assert main([*argv, "--sim", "--start", "resume"]) == 2
+    one_line_error(capsys, "--start resume", "only with --ros")
     assert not (tmp_path / "bag").exists() and not (tmp_path / "q.db").exists()
 
 
@@ -175,6 +177,18 @@ def test_watchdog_names_a_bad_namespace_timeout_or_config_before_waiting_for_a_r
     assert signal.getsignal(signal.SIGINT) is before  # its handlers are gone with it
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "none.json5" in err[0] and "not found" in err[0]
+
+
+def test_start_resume_needs_an_anchor_saved_in_the_queue(tmp_path, capsys):
+    from ugv_stack.bridge.link_process import free_port
+
+    key = tmp_path / "k.key"
+    assert main(["ground", "keygen", "--out", str(key)]) == 0
+    capsys.readouterr()
+    argv = ["run", "--ros", "--db", str(tmp_path / "q.db"), "--key", str(key),
+            "--listen", f"tcp/127.0.0.1:{free_port()}", "--start", "resume"]  # fmt: skip
+    assert main(argv) == 2
+    one_line_error(capsys, "--start resume", "no saved anchor", "--start x,y,yaw")
 
 
 def test_demo_status_says_whether_the_job_was_done_safely():
