@@ -96,6 +96,20 @@ def test_a_goal_is_sprayed_on_a_ros_robot_reached_only_through_rmw_zenoh(tmp_pat
     assert other["ticks"] == ticks and other["differing_ticks"] > 0 and other["finite"]
 
 
+def _ground_send(link: int, key, x: float, y: float, crop: str) -> None:
+    """``ugv-stack ground send`` of one goal to the service's link on port ``link``."""
+    import subprocess
+    import sys
+
+    sent = subprocess.run(
+        [sys.executable, "-m", "ugv_stack.cli", "ground", "send", "--robot", "ugv1",
+         "--connect", f"tcp/127.0.0.1:{link}", "--key", str(key),
+         "--x", str(x), "--y", str(y), "--crop-id", crop],
+        capture_output=True, text=True, timeout=30,
+    )  # fmt: skip
+    assert sent.returncode == 0 and "accepted" in sent.stdout, sent.stdout + sent.stderr
+
+
 def test_the_onboard_service_drives_a_ros_robot_with_goals_from_the_ground_station(tmp_path):
     """The commands a user runs: ``sim ros-robot`` (the robot, its router's port), ``run --ros``
     (the onboard service, ground link on another port), ``ground send`` and ``ground watch``."""
@@ -119,12 +133,7 @@ def test_the_onboard_service_drives_a_ros_robot_with_goals_from_the_ground_stati
             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
         )  # fmt: skip
         assert json.loads(service.stdout.readline())["event"] == "ready"
-        sent = subprocess.run(
-            [*cli, "ground", "send", "--robot", "ugv1", "--connect", f"tcp/127.0.0.1:{link}",
-             "--key", str(key), "--x", "2.1", "--y", "2.0", "--crop-id", "R1-P3"],
-            capture_output=True, text=True, timeout=30,
-        )  # fmt: skip
-        assert sent.returncode == 0 and "accepted" in sent.stdout, sent.stdout + sent.stderr
+        _ground_send(link, key, 2.1, 2.0, "R1-P3")
         time.sleep(1.0)  # a few ticks of the service with the goal queued and no robot
         robot = subprocess.Popen(
             [*cli, "sim", "ros-robot", "--listen", f"tcp/127.0.0.1:{ros}"],
@@ -404,12 +413,7 @@ def test_a_killed_service_restarted_with_start_resume_finishes_the_goal(tmp_path
         dog_lines = lines_of(dog.stdout)
         first = subprocess.Popen(run, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         assert json.loads(first.stdout.readline())["event"] == "ready"
-        sent = subprocess.run(
-            [*cli, "ground", "send", "--robot", "ugv1", "--connect", f"tcp/127.0.0.1:{link}",
-             "--key", str(key), "--x", "2.7", "--y", "2.8", "--crop-id", "R3-P5"],
-            capture_output=True, text=True, timeout=30,
-        )  # fmt: skip
-        assert sent.returncode == 0 and "accepted" in sent.stdout, sent.stdout + sent.stderr
+        _ground_send(link, key, 2.7, 2.8, "R3-P5")
         assert wait_for(lambda: "active" in watch(), 20.0, 1.0)
         time.sleep(6.0)  # driving
         first.send_signal(signal.SIGKILL)
