@@ -189,6 +189,20 @@ def test_start_resume_needs_an_anchor_saved_in_the_queue(tmp_path, capsys):
             "--listen", f"tcp/127.0.0.1:{free_port()}", "--start", "resume"]  # fmt: skip
     assert main(argv) == 2
     one_line_error(capsys, "--start resume", "no saved anchor", "--start x,y,yaw")
+    from ugv_stack.bridge.resume import AnchorStore, SavedAnchor, field_fingerprint
+    from ugv_stack.field import DEMO_FIELD, load_field
+    from ugv_stack.messages import Pose2D
+
+    fp = field_fingerprint(load_field(DEMO_FIELD))
+    for robot, field, needle in (
+        ("ugv2", fp, "for robot 'ugv2'"),
+        ("ugv1", "0" * 16, "another field"),
+    ):
+        store = AnchorStore(tmp_path / "q.db")
+        store.save(SavedAnchor(Pose2D(1, 2, 0), Pose2D(0, 0, 0), "ab", 5, robot, "", field, 1.0))
+        store.close()
+        assert main(argv) == 2
+        one_line_error(capsys, "--start resume", needle)
 
 
 def test_demo_status_says_whether_the_job_was_done_safely():

@@ -122,19 +122,52 @@ def test_not_a_database_is_a_user_error(tmp_path):
         GoalQueue(tmp_path / "other.db")
 
 
-def test_the_anchor_for_a_restart_is_kept_across_reopening(tmp_path):
+def _anchor(seq: int = 7, **kw):
+    from ugv_stack.bridge.resume import SavedAnchor
     from ugv_stack.messages import Pose2D
 
+    base = dict(
+        map_from_odom=Pose2D(1.0, 2.0, 0.5), odom=Pose2D(0.3, -0.1, 0.2), odom_gid="ab" * 16,
+        odom_seq=seq, robot="ugv1", namespace="", field="f" * 16, t=10.0,
+    )  # fmt: skip
+    return SavedAnchor(**{**base, **kw})
+
+
+def test_the_anchor_for_a_restart_is_kept_in_the_queue_file_and_written_off_the_loop(tmp_path):
+    from ugv_stack.bridge.resume import AnchorStore
+
     path = tmp_path / "q.db"
-    with GoalQueue(path) as q:
-        assert q.load_anchor() is None
-        q.save_anchor(Pose2D(1.0, 2.0, 0.5), Pose2D(0.3, -0.1, 0.2), now=10.0)
-        q.save_anchor(Pose2D(1.1, 2.0, 0.5), Pose2D(0.4, -0.1, 0.2), now=11.0)  # the newest wins
-    with GoalQueue(path) as q:
-        assert q.load_anchor() == (Pose2D(1.1, 2.0, 0.5), Pose2D(0.4, -0.1, 0.2), 11.0)
-    db = sqlite3.connect(str(path))  # a damaged value is "no anchor", not a crash
-    db.execute("UPDATE meta SET value='{\"odom\": 1}' WHERE key='anchor'")
-    db.commit()
+    with GoalQueue(path):  # the goal queue's own file
+        pass
+    store = AnchorStore(path)
+    assert store.load() is None
+    for seq in (8, 9, 10):  # offered from the loop: the newest is written
+        store.offer(_anchor(seq))
+    store.close()
+    assert AnchorStore(path).load() == _anchor(10) and store.failed == 0
+    with GoalQueue(path) as q:  # the queue opens the file as before
+        assert q.count() == 0
+    db = sqlite3.connect(str(path))  # a damaged or non-finite value is "no anchor", no crash
+    good = db.execute("SELECT value FROM meta WHERE key='anchor'").fetchone()[0]
+    for bad in ('{"odom": 1}', good.replace("[1.0, 2.0, 0.5]", "[NaN, 2.0, 0.5]")):
+        db.execute("UPDATE meta SET value=? WHERE key='anchor'", (bad,))
+        db.commit()
+        assert AnchorStore(path).load() is None
+    # A writer that holds the file: the save fails within the busy timeout, counted, not raised.
+    db.execute("BEGIN IMMEDIATE")
+    locked = AnchorStore(path, busy_timeout_s=0.05)
+    assert locked.save(_anchor()) is False and locked.failed == 1 and "locked" in locked.error
+    db.rollback()
     db.close()
-    with GoalQueue(path) as q:
-        assert q.load_anchor() is None
+
+
+def test_a_saved_anchor_is_taken_back_only_while_the_same_odometry_goes_on():
+    from ugv_stack.messages import Pose2D
+
+    a = _anchor(seq=100)
+    near = Pose2D(0.5, 0.0, 2.0)  # 0.22 m on, heading anywhere (it may have been turning)
+    assert a.refusal("ab" * 16, 101, near) == ""
+    assert "another publisher" in a.refusal("cd" * 16, 101, near)  # turtlebot3_node restarted
+    assert "another publisher" in a.refusal("ab" * 16, 3, near)  # its sequence began again
+    assert "no publisher id" in a.refusal(None, None, near)
+    assert "0.51 m from the saved" in a.refusal("ab" * 16, 101, Pose2D(0.81, -0.1, 0.2))

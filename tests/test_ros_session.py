@@ -298,7 +298,10 @@ def test_a_restarted_session_takes_the_saved_anchor_back_while_the_odometry_cont
     """What ``run --start resume`` does: the anchor a session saved puts a new session's robot
     where it is (ready at once, the scans match); if the robot's odometry does not continue the
     saved one (turtlebot3_node restarted too), the anchor is refused and goals wait, saying why."""
+    from dataclasses import replace
+
     from sim.ros_robot import SimRosRobot
+    from ugv_stack.bridge.resume import SavedAnchor
     from ugv_stack.perception.localise import compose
 
     fm = load_field(DEMO_FIELD)
@@ -318,18 +321,29 @@ def test_a_restarted_session_takes_the_saved_anchor_back_while_the_odometry_cont
         first = RosSession(fm, OnnxPolicy(), bridge, start=START)
         run(first)
         assert first.ready(), first.not_ready_reason()
-        saved = (first.runtime.map_from_odom, first.runtime.ekf.pose())
+        gid, seq = bridge.publisher("nav_msgs/msg/Odometry")
+        saved = SavedAnchor(
+            first.runtime.map_from_odom, first.runtime.ekf.pose(), gid, seq, "ugv1", "", "f", 0.0
+        )
         bridge.close()
-        for odom, ok in ((saved[1], True), (Pose2D(saved[1].x + 1.0, saved[1].y, 0.0), False)):
+        far = Pose2D(saved.odom.x + 0.6, saved.odom.y, saved.odom.yaw)
+        for anchor, why in (
+            (saved, ""),
+            (replace(saved, odom_gid="00" * 16), "another publisher"),  # a restarted node
+            (replace(saved, odom=far), "0.60 m from the saved"),
+        ):
             bridge = RmwZenohBridge(onboard_session)
-            mo = saved[0]
-            again = RosSession(fm, OnnxPolicy(), bridge, start=compose(mo, odom), resume=(mo, odom))
+            again = RosSession(
+                fm, OnnxPolicy(), bridge, start=compose(anchor.map_from_odom, anchor.odom),
+                resume=anchor,
+            )  # fmt: skip
             run(again, 3.0)
-            assert again.ready() == ok and again.anchored == ok, again.not_ready_reason()
-            if ok:  # the saved anchor, then the map match's small corrections
-                now = again.runtime.map_from_odom
+            assert again.ready() == (not why), again.not_ready_reason()
+            if not why:  # the saved anchor, then the map match's small corrections
+                now, mo = again.runtime.map_from_odom, saved.map_from_odom
                 assert math.hypot(now.x - mo.x, now.y - mo.y) < 0.01
-            else:
+            else:  # refused for good, saying why
+                assert not again.anchored and why in again.not_ready_reason()
                 assert "did turtlebot3_node restart" in again.not_ready_reason()
             bridge.close()
     finally:

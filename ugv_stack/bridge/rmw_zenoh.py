@@ -466,6 +466,7 @@ class RmwZenohBridge:
         self._inbox: deque[tuple[TopicSpec, bytes, float]] = deque()  # (topic, CDR, received)
         self.tap_error = ""  # why the tap was switched off (empty while it works)
         self._last_seq: dict[tuple[str, bytes], int] = {}
+        self._latest_pub: dict[str, tuple[bytes, int]] = {}  # topic -> (GID, seq) last heard
         self._lags: deque[float] = deque(maxlen=LAG_WINDOW)  # receive time - stamp [s]
         self._gid = os.urandom(GID_LEN)
         self._seq = itertools.count(1)
@@ -511,6 +512,7 @@ class RmwZenohBridge:
                         c.lost[spec.name] = c.lost.get(spec.name, 0) + seq - last - 1
                     if last is None or seq > last:  # a late or repeated one is not a new gap
                         self._last_seq[(spec.name, gid)] = seq
+                    self._latest_pub[spec.name] = (gid, seq)
                 if len(self._inbox) >= INBOX_MAX:
                     self._inbox.popleft()
                     c.dropped += 1
@@ -566,6 +568,15 @@ class RmwZenohBridge:
         if self.tap is not None:
             raw = self.codec._ser(self.codec.T["std_msgs/msg/String"](text), "std_msgs/msg/String")
             self._to_tap(topic, "std_msgs/msg/String", self._tap_ns(), raw)
+
+    def publisher(self, msgtype: str) -> tuple[str, int] | None:
+        """(GID in hex, sequence number) of the last sample received of this bridge's topic of
+        type ``msgtype`` (e.g. its /odom), from the sample's attachment; None before one with an
+        attachment. A restarted ROS node publishes with a new GID."""
+        name = next((t.name for t in self.topics if t.msgtype == msgtype), None)
+        with self._lock:
+            pub = self._latest_pub.get(name) if name is not None else None
+        return None if pub is None else (pub[0].hex(), pub[1])
 
     def stamp_lag_s(self) -> float | None:
         """Median of (receive time - header stamp) [s] over the last LAG_WINDOW samples: the

@@ -24,6 +24,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
+from ugv_stack.bridge.resume import SavedAnchor
 from ugv_stack.bridge.rmw_zenoh import ros_time
 from ugv_stack.field import FieldMap
 from ugv_stack.messages import GoalStatus, Odometry, Pose2D
@@ -58,13 +59,6 @@ class RosResult:
     wall_s: float = 0.0
 
 
-# A saved anchor is taken back only when the robot's first odometry lies this close to the
-# saved odometry pose [m]: saved every second, then the watchdog's 0.5 s and braking, at most
-# 0.22 m/s. (Heading is not compared: the robot may have been turning fast. A wrong anchor that
-# passes shows in the scan-to-map match, and goals wait.)
-RESUME_MAX_M = 0.5
-
-
 class RosSession(GoalSession):
     """The runtime, a :class:`~ugv_stack.bridge.rmw_zenoh.RmwZenohBridge` and the goal in hand.
 
@@ -81,11 +75,11 @@ class RosSession(GoalSession):
         supervisor: bool = True,
         config: RuntimeConfig | None = None,
         clock: Callable[[], float] = time.time,
-        resume: tuple[Pose2D, Pose2D] | None = None,
+        resume: SavedAnchor | None = None,
     ) -> None:
         cfg = replace(config or RuntimeConfig(), use_supervisor=supervisor)
         self.fm, self.bridge, self.clock, self.start = fm, bridge, clock, start
-        # (map -> odom, the odometry pose then) saved by the service before a restart
+        # map -> odom saved by the service before a restart (run --start resume)
         self.resume = resume
         self.resume_refused = ""
         self.runtime = Runtime(policy, fm, cfg)
@@ -127,15 +121,14 @@ class RosSession(GoalSession):
             return
         if self.resume is None:
             mo = map_from_odom(self.start, p)
-        else:  # the saved anchor holds while the robot's odometry frame is the same one
-            mo, od = self.resume
-            if math.hypot(p.x - od.x, p.y - od.y) > RESUME_MAX_M:
-                self.resume_refused = (
-                    f"the robot's odometry ({p.x:.2f}, {p.y:.2f}, {p.yaw:.2f}) does not continue "
-                    f"the saved ({od.x:.2f}, {od.y:.2f}, {od.yaw:.2f}): did turtlebot3_node "
-                    "restart? Give --start x,y,yaw where the robot stands"
-                )
+        else:  # the saved anchor holds only while the same odometry goes on
+            if self.resume_refused:
+                return  # refused for good: a later pose near the saved one proves nothing
+            pub = self.bridge.publisher("nav_msgs/msg/Odometry")
+            self.resume_refused = self.resume.refusal(*(pub or (None, None)), p)
+            if self.resume_refused:
                 return
+            mo = self.resume.map_from_odom
         self.runtime.map_from_odom = mo
         self.anchored = True
         self._note(

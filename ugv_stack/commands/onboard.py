@@ -362,18 +362,34 @@ def _run(a: argparse.Namespace) -> int:
         telemetry_source=lambda: dict(telemetry),
     )
     resume_anchor = None
+    anchors = None
+    if a.ros:
+        from ugv_stack.bridge.resume import AnchorStore, field_fingerprint
+
+        anchors = AnchorStore(a.db)  # its own connection and thread: the loop never waits on it
+        fingerprint = field_fingerprint(fm)
     if resume:
         from ugv_stack.perception.localise import compose
 
-        saved = handle.queue.load_anchor()
+        saved = anchors.load()
+        why = ""
         if saved is None:
-            handle.close()
-            raise UserError(
-                f"--start resume: {a.db} holds no saved anchor (no service has driven a ROS "
-                "robot from this queue); give --start x,y,yaw"
+            why = f"{a.db} holds no saved anchor (no service has driven a ROS robot from it)"
+        elif (saved.robot, saved.namespace, saved.field) != (a.robot, a.namespace, fingerprint):
+            why = (
+                f"the anchor in {a.db} was saved for robot {saved.robot!r}"
+                + (f" in namespace {saved.namespace!r}" if saved.namespace else "")
+                + (" on another field map" if saved.field != fingerprint else "")
             )
-        resume_anchor = saved[:2]
-        start = compose(*resume_anchor)  # where the saved anchor puts the robot
+        if not why:
+            start = compose(saved.map_from_odom, saved.odom)  # where it puts the robot
+            if not fm.inside(start.x, start.y):
+                why = f"the saved anchor puts the robot outside the field ({start.x:.2f}, {start.y:.2f})"
+        if why:
+            anchors.close()
+            handle.close()
+            raise UserError(f"--start resume: {why}; give --start x,y,yaw")
+        resume_anchor = saved
     print(
         json.dumps({"event": "ready", "robot": a.robot, "base": handle.link.keys.base}), flush=True
     )
@@ -385,6 +401,7 @@ def _run(a: argparse.Namespace) -> int:
             ros_session, bridge = _open_ros(a, stop)
             if bridge is None:  # stopped while waiting for the robot
                 counters = handle.link.counters()
+                anchors.close()
                 handle.close()
                 print(json.dumps({"event": "stopped", "goals": 0, **counters}), flush=True)
                 return 0
@@ -411,11 +428,13 @@ def _run(a: argparse.Namespace) -> int:
     except BaseException:
         if bridge is not None:
             _close_robot(None, bridge, ros_session)  # the recording too
+        if anchors is not None:
+            anchors.close()
         handle.close()
         raise
     queue = handle.queue
     resumed = queue.active()
-    warned_lag = warned_tap = warned_wait = graph_checked = False
+    warned_lag = warned_tap = warned_wait = graph_checked = warned_anchor = False
     anchor_saved_at = -math.inf
     waiting_since: float | None = None
     try:
@@ -464,14 +483,17 @@ def _run(a: argparse.Namespace) -> int:
                 safety="off" if out.decision is None else out.decision.rule,
             )
             if a.ros:
-                odom_pose = session.runtime.ekf.pose()
-                if (
-                    session.anchored
-                    and odom_pose is not None
-                    and (time.monotonic() - anchor_saved_at >= ANCHOR_SAVE_S)
-                ):  # for --start resume after a restart
+                if time.monotonic() - anchor_saved_at >= ANCHOR_SAVE_S:  # for --start resume
                     anchor_saved_at = time.monotonic()
-                    queue.save_anchor(session.runtime.map_from_odom, odom_pose)
+                    _offer_anchor(anchors, session, bridge, a, fingerprint)
+                if anchors.error and not warned_anchor:
+                    warned_anchor = True
+                    print(
+                        f"ugv-stack: error: the anchor for --start resume is not saved "
+                        f"({anchors.error}); the robot goes on",
+                        file=sys.stderr,
+                        flush=True,
+                    )
                 if session.anchored and not graph_checked:  # the robot is up: is /cmd_vel read?
                     graph_checked = True
                     c = bridge.cmd
@@ -511,6 +533,10 @@ def _run(a: argparse.Namespace) -> int:
         counters = handle.link.counters()
         res = session.result()
         points = list(session.goal_points)
+        if anchors is not None:  # the last anchor, then the store
+            if bridge is not None:
+                _offer_anchor(anchors, session, bridge, a, fingerprint)
+            anchors.close()
         _close_robot(session, bridge, ros_session)
         extra = {}
         if bridge is not None:
@@ -574,6 +600,29 @@ def _stop_ros(session, bridge) -> None:
             bridge.send(Twist(0.0, 0.0, time.time()))
         except Exception as e:  # noqa: BLE001 - keep trying the others
             print(f"ugv-stack: error: stop command not sent: {e}", file=sys.stderr, flush=True)
+
+
+def _offer_anchor(anchors, session, bridge, a: argparse.Namespace, fingerprint: str) -> None:
+    """Hand the current ``map -> odom`` to the anchor store, once the session is ready (the
+    scans matched the map there: an anchor that never matched is not worth resuming) and the
+    /odom publisher is known."""
+    from ugv_stack.bridge.resume import SavedAnchor
+
+    odom_pose, pub = session.runtime.ekf.pose(), bridge.publisher("nav_msgs/msg/Odometry")
+    if not session.ready() or odom_pose is None or pub is None:
+        return
+    anchors.offer(
+        SavedAnchor(
+            session.runtime.map_from_odom,
+            odom_pose,
+            pub[0],
+            pub[1],
+            a.robot,
+            a.namespace,
+            fingerprint,
+            time.time(),
+        )
+    )
 
 
 def _close_robot(session, bridge, ros_session) -> None:

@@ -258,36 +258,6 @@ class GoalQueue:
         with self._lock:
             return self._db.execute("SELECT COUNT(*) FROM goals WHERE state='queued'").fetchone()[0]
 
-    # -- where the robot's odometry frame lies in the field (for a restart) ------------------
-    def save_anchor(self, map_from_odom, odom_pose, now: float | None = None) -> None:
-        """Store ``map -> odom`` and the robot's odometry pose (``Pose2D``s) with the time:
-        after a restart of the service under a running robot, ``run --ros --start resume``
-        takes the anchor back instead of a start pose typed by a person."""
-        value = json.dumps(
-            {
-                "map_from_odom": [map_from_odom.x, map_from_odom.y, map_from_odom.yaw],
-                "odom": [odom_pose.x, odom_pose.y, odom_pose.yaw],
-                "t": self._now(now),
-            }
-        )
-        with self._txn():
-            self._db.execute("INSERT OR REPLACE INTO meta VALUES ('anchor', ?)", (value,))
-
-    def load_anchor(self):
-        """``(map_from_odom, odom_pose, t)`` as saved by :meth:`save_anchor`, or None."""
-        from ugv_stack.messages import Pose2D
-
-        with self._lock:
-            row = self._db.execute("SELECT value FROM meta WHERE key='anchor'").fetchone()
-        if row is None:
-            return None
-        try:
-            d = json.loads(row[0])
-            mo, od = (Pose2D(*(float(v) for v in d[k])) for k in ("map_from_odom", "odom"))
-            return mo, od, float(d["t"])
-        except (ValueError, TypeError, KeyError):
-            return None
-
     # -- history and inspection ------------------------------------------------------------
     def statuses_since(self, seq: int, limit: int = 1000) -> list[tuple[int, GoalStatus]]:
         """Status changes with sequence number > ``seq``, oldest first, at most ``limit``."""
