@@ -494,7 +494,8 @@ def _run(a: argparse.Namespace) -> int:
                         file=sys.stderr,
                         flush=True,
                     )
-                if session.anchored and not graph_checked:  # the robot is up: is /cmd_vel read?
+                up = session.anchored or session.resume_refused  # the robot is up (odometry):
+                if up and not graph_checked:  # is /cmd_vel read?
                     graph_checked = True
                     c = bridge.cmd
                     check_cmd_subscribers_later(
