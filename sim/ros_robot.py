@@ -24,8 +24,7 @@ from ugv_stack.bridge.rmw_zenoh import (
     RosCodec,
     TopicSpec,
     attachment,
-    entity_token,
-    node_token,
+    declare_graph,
     topic_key,
 )
 from ugv_stack.bridge.sim import BRIDGE_DT, SimRobot
@@ -80,19 +79,13 @@ class SimRosRobot:
         )
         # In the ROS graph as a TurtleBot3 is: turtlebot3_node publishes /odom and /imu and
         # subscribes to /cmd_vel, the LDS driver publishes /scan (ros2 node list, topic info).
-        zid, lv = str(session.zid()), session.liveliness()
         scan, odom, imu = ROBOT_TOPICS
+        cmd = TopicSpec("/cmd_vel", cmd_type)
         self._tokens = [
-            lv.declare_token(node_token(domain, zid, 0, "", "turtlebot3_node")),
-            lv.declare_token(entity_token(domain, zid, 0, 1, "MP", "", "turtlebot3_node", odom)),
-            lv.declare_token(entity_token(domain, zid, 0, 2, "MP", "", "turtlebot3_node", imu)),
-            lv.declare_token(
-                entity_token(
-                    domain, zid, 0, 3, "MS", "", "turtlebot3_node", TopicSpec("/cmd_vel", cmd_type)
-                )
+            *declare_graph(
+                session, domain, "", "turtlebot3_node", (("MP", odom), ("MP", imu), ("MS", cmd))
             ),
-            lv.declare_token(node_token(domain, zid, 4, "", "ld08_driver")),
-            lv.declare_token(entity_token(domain, zid, 4, 5, "MP", "", "ld08_driver", scan)),
+            *declare_graph(session, domain, "", "ld08_driver", (("MP", scan),), node_id=4),
         ]
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None

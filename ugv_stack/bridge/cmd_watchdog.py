@@ -41,10 +41,10 @@ from ugv_stack.bridge.rmw_zenoh import (
     RosCodec,
     TopicSpec,
     attachment,
-    check_namespace,
-    entity_token,
-    node_token,
+    check_cmd_type,
+    declare_graph,
     parse_attachment,
+    ros_namespace,
     topic_key,
 )
 from ugv_stack.messages import Twist
@@ -53,7 +53,6 @@ TIMEOUT_S = 0.5  # silence on /cmd_vel that stops the base [s] (the service send
 MIN_TIMEOUT_S = 0.2  # shorter would put zeros between a live service's commands [s]
 PERIOD_S = 0.1  # zero commands are sent this often while stopping [s]
 HOLD_S = 2.0  # and for this long after the silence began [s]; then the base holds zero
-NODE = WATCHDOG_NODE
 WATCHDOG_GID_PREFIX = b"ugvWD"  # the first bytes of every watchdog's GID (the rest random)
 
 
@@ -168,11 +167,8 @@ class CmdWatchdog:
         wall: Callable[[], float] = time.time,
         on_event: Callable[[WatchdogEvent], None] | None = None,
     ) -> None:
-        if cmd_type not in ("geometry_msgs/msg/TwistStamped", "geometry_msgs/msg/Twist"):
-            raise ValueError(f"/cmd_vel type {cmd_type!r}: expected Twist or TwistStamped")
-        ns = check_namespace(namespace)
-        namespace = f"/{ns}" if ns else ""
-        self.spec = TopicSpec(namespace + CMD_TOPIC.name, cmd_type)
+        namespace = ros_namespace(namespace)
+        self.spec = TopicSpec(namespace + CMD_TOPIC.name, check_cmd_type(cmd_type))
         self.clock, self.wall, self.on_event = clock, wall, on_event
         self.core = WatchdogCore(clock(), timeout_s=timeout_s, period_s=period_s, hold_s=hold_s)
         self.counters = WatchdogCounters()
@@ -183,13 +179,9 @@ class CmdWatchdog:
         key = topic_key(domain, self.spec.name, cmd_type)
         self._pub = session.declare_publisher(key)
         self._sub = session.declare_subscriber(key, self._on_sample)
-        zid = str(session.zid())
-        lv = session.liveliness()
-        self._tokens = [
-            lv.declare_token(node_token(domain, zid, 0, namespace, NODE)),
-            lv.declare_token(entity_token(domain, zid, 0, 1, "MS", namespace, NODE, self.spec)),
-            lv.declare_token(entity_token(domain, zid, 0, 2, "MP", namespace, NODE, self.spec)),
-        ]
+        self._tokens = declare_graph(
+            session, domain, namespace, WATCHDOG_NODE, (("MS", self.spec), ("MP", self.spec))
+        )
 
     def _on_sample(self, sample) -> None:  # a zenoh thread: never raise
         try:

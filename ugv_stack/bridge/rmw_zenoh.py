@@ -111,6 +111,20 @@ def check_namespace(namespace: str) -> str:
     return ns
 
 
+def ros_namespace(namespace: str) -> str:
+    """A checked ROS namespace in the form topic names take it as a prefix: ``/farm/robot1``,
+    or "" for none (ValueError as :func:`check_namespace`)."""
+    ns = check_namespace(namespace)
+    return f"/{ns}" if ns else ""
+
+
+def check_cmd_type(msgtype: str) -> str:
+    """``msgtype`` if it is one a /cmd_vel can carry (Twist or TwistStamped); ValueError else."""
+    if msgtype not in CMD_TYPES.values():
+        raise ValueError(f"/cmd_vel type {msgtype!r}: expected Twist or TwistStamped")
+    return msgtype
+
+
 def dds_type_name(msgtype: str) -> str:
     """``pkg/msg/Name`` -> ``pkg::msg::dds_::Name_`` (the DDS name rmw_zenoh keys carry)."""
     pkg, kind, name = msgtype.split("/")
@@ -181,6 +195,26 @@ def entity_token(
         f"{mangle(namespace)}/{node}/{mangle(spec.name)}/{dds_type_name(spec.msgtype)}/"
         f"{type_hash(spec.msgtype)}/{spec.qos}"
     )
+
+
+def declare_graph(
+    session,
+    domain: int,
+    namespace: str,
+    node: str,
+    entities: tuple[tuple[str, TopicSpec], ...],
+    node_id: int = 0,
+) -> list:
+    """The liveliness tokens that put ``node`` (``namespace`` as :func:`ros_namespace` gives
+    it) and its ``entities`` (``("MP" | "MS", spec)``: a publisher or a subscription) in the
+    ROS graph; ids count on from ``node_id`` in order (one counter per context)."""
+    zid, lv = str(session.zid()), session.liveliness()
+    tokens = [lv.declare_token(node_token(domain, zid, node_id, namespace, node))]
+    for i, (kind, spec) in enumerate(entities, start=node_id + 1):
+        tokens.append(
+            lv.declare_token(entity_token(domain, zid, node_id, i, kind, namespace, node, spec))
+        )
+    return tokens
 
 
 WATCHDOG_NODE = "cmd_vel_watchdog"  # ugv-stack watchdog's node name (not the base)
@@ -442,14 +476,12 @@ class RmwZenohBridge:
         clock: Callable[[], float] = time.time,
         tap: Callable[[str, str, int, bytes], None] | None = None,
     ) -> None:
-        if cmd.msgtype not in ("geometry_msgs/msg/TwistStamped", "geometry_msgs/msg/Twist"):
-            raise ValueError(f"/cmd_vel type {cmd.msgtype!r}: expected Twist or TwistStamped")
-        ns = check_namespace(namespace)
+        check_cmd_type(cmd.msgtype)
+        namespace = ros_namespace(namespace)
         if not _ROS_TOKEN.match(node):
             raise ValueError(
                 f"node name {node!r}: letters, digits and _, not starting with a digit"
             )
-        namespace = f"/{ns}" if ns else ""
         topics = tuple(TopicSpec(namespace + t.name, t.msgtype, t.qos) for t in topics)
         cmd = TopicSpec(namespace + cmd.name, cmd.msgtype, cmd.qos)
         self.topics = topics
@@ -470,24 +502,16 @@ class RmwZenohBridge:
         self._lags: deque[float] = deque(maxlen=LAG_WINDOW)  # receive time - stamp [s]
         self._gid = os.urandom(GID_LEN)
         self._seq = itertools.count(1)
-        self._subs, self._tokens = [], []
-        zid = str(session.zid())
-        ids = itertools.count(0)  # one counter per context: the node first, then its entities
-        node_id = next(ids)
-        self._tokens.append(
-            session.liveliness().declare_token(
-                node_token(self.domain, zid, node_id, namespace, node)
+        self._subs = [
+            session.declare_subscriber(
+                topic_key(self.domain, spec.name, spec.msgtype), self._on_sample(spec)
             )
-        )
-        for spec in topics:
-            key = topic_key(self.domain, spec.name, spec.msgtype)
-            self._subs.append(session.declare_subscriber(key, self._on_sample(spec)))
-            token = entity_token(self.domain, zid, node_id, next(ids), "MS", namespace, node, spec)
-            self._tokens.append(session.liveliness().declare_token(token))
+            for spec in topics
+        ]
         self.cmd_key = topic_key(self.domain, cmd.name, cmd.msgtype)
         self._pub = session.declare_publisher(self.cmd_key)
-        token = entity_token(self.domain, zid, node_id, next(ids), "MP", namespace, node, cmd)
-        self._tokens.append(session.liveliness().declare_token(token))
+        entities = (*(("MS", spec) for spec in topics), ("MP", cmd))
+        self._tokens = declare_graph(session, self.domain, namespace, node, entities)
 
     # -- receiving --------------------------------------------------------------------
     def _on_sample(self, spec: TopicSpec):

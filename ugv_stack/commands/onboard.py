@@ -167,6 +167,16 @@ def _ros_endpoints(a: argparse.Namespace) -> list[str]:
     return ros
 
 
+def namespace_arg(namespace: str) -> str:
+    """``--namespace`` checked (ROS name rules): a one-line error before anything opens."""
+    from ugv_stack.bridge.rmw_zenoh import check_namespace
+
+    try:
+        return check_namespace(namespace)
+    except ValueError as e:
+        raise UserError(f"--namespace: {e}") from None
+
+
 def ros_domain(domain: int | None) -> int:
     """``--domain``, else ``$ROS_DOMAIN_ID``, else 0."""
     import os
@@ -336,14 +346,9 @@ def _run(a: argparse.Namespace) -> int:
         Path(a.out).mkdir(parents=True, exist_ok=True)
     policy = OnnxPolicy(a.model or DEFAULT_MODEL)
     if a.ros:  # before anything opens: these are one-line errors, with no work started
-        from ugv_stack.bridge.rmw_zenoh import check_namespace
-
         if a.ros_config is None:
             _ros_endpoints(a)
-        try:
-            check_namespace(a.namespace)
-        except ValueError as e:
-            raise UserError(f"--namespace: {e}") from None
+        namespace_arg(a.namespace)
         if a.record and Path(a.record).exists():
             raise UserError(f"--record: {a.record}: already exists (a rosbag2 needs a new folder)")
 

@@ -107,7 +107,6 @@ class _Reporter:
             pass  # nobody reads: drop the line, never the watchdog
 
     def _write(self) -> None:
-
         while True:
             line = self._q.get()
             if line is None:
@@ -140,21 +139,18 @@ def _run(a: argparse.Namespace) -> int:
     import time
 
     from ugv_stack.bridge.cmd_watchdog import CmdWatchdog, WatchdogCounters
-    from ugv_stack.bridge.rmw_zenoh import CMD_TYPES, check_namespace
-    from ugv_stack.bridge.zenoh_session import check_endpoint
+    from ugv_stack.bridge.rmw_zenoh import CMD_TYPES
     from ugv_stack.commands.onboard import (
         ROS_ROUTER,
         check_cmd_subscribers_later,
         connect_router,
+        namespace_arg,
         ros_domain,
     )
 
     domain = ros_domain(a.domain)
-    try:
-        check_namespace(a.namespace)  # before waiting for a router
-    except ValueError as e:
-        raise UserError(f"--namespace: {e}") from None
-    endpoints = [check_endpoint(e) for e in (a.ros_connect or [ROS_ROUTER])]
+    namespace_arg(a.namespace)  # before waiting for a router (as are the endpoints, below)
+    endpoints = a.ros_connect or [ROS_ROUTER]
     stop = threading.Event()
     previous = {sig: signal.signal(sig, lambda *_: stop.set()) for sig in _SIGNALS}
     report = _Reporter()
