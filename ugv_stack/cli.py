@@ -28,6 +28,7 @@ COMMANDS = {
     "field": "ugv_stack.commands.field",
     "replay": "ugv_stack.commands.replay",
     "watchdog": "ugv_stack.commands.watchdog",
+    "paper": "ugv_stack.commands.paper",
 }
 # ``ugv-stack bench NAME``: name -> module with register(subparsers).
 BENCHES = {
