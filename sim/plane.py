@@ -51,8 +51,8 @@ through obstacles and only pays the -2 per step inside the buffer.
 
 ## Starting State
 Always the same start; the default start and goal depend on the scenario (``DEFAULT_ROUTES``:
-the authors' runs named after the scenarios, which the JSON's ``starts_goals_seen_in_code``
-lists only in part). ``start=`` / ``goal=`` choose others; both must lie outside every obstacle's
+the two pairs of the JSON's ``starts_goals_seen_in_code`` for "simple" and "moderate", and the
+authors' "complex" run, whose start is free in that layout; the paper's path lengths agree). ``start=`` / ``goal=`` choose others; both must lie outside every obstacle's
 buffer and inside the square. ``obstacles=`` (a list of [x, y, width, height]) replaces the
 scenario's layout.
 
@@ -81,13 +81,16 @@ from ugv_stack.experiments import layouts
 SCENARIOS = ("simple", "moderate", "complex")
 COLLISIONS = ("block", "pass")
 
-# Start and goal per scenario [units]: the authors' code (LaukikPatade/DRL-Path-Planner,
-# "2D Continuous/FINAL_ALGOS/{DDPG,TD3 - Alternative}/main.py") names one run per layout,
-# "ddpg_simple"/"td3_simple", "..._moderate", "..._complex", with these routes. The JSON's first
-# pair, (1, 8) -> (16, 1), is one of their earlier "simple" runs; its start lies inside the
-# complex layout's obstacle [1, 3, 3, 7], so one pair cannot serve all three scenarios.
+# Start and goal per scenario [units]. "simple": the JSON's first pair seen in the authors'
+# code, (1, 8) -> (16, 1); "moderate": its second, (1, 1) -> (14, 17.5); "complex": the
+# authors' run named after that layout (LaukikPatade/DRL-Path-Planner, "2D Continuous/
+# FINAL_ALGOS/.../main.py", "td3_complex"), (2.5, 17.5) -> (16, 1), because (1, 8) lies inside
+# the complex layout's obstacle [1, 3, 3, 7]. The paper's table agrees: its greedy path lengths
+# (20.02, 21.60, 22.41 for TD3) are each at least the straight start-goal distance less the goal
+# radius (15.9, 20.3, 20.6); the code's other "simple" route, (1, 1) -> (18, 15), is 21.3 and
+# cannot give 20.02.
 DEFAULT_ROUTES: dict[str, tuple[tuple[float, float], tuple[float, float]]] = {
-    "simple": ((1.0, 1.0), (18.0, 15.0)),
+    "simple": ((1.0, 8.0), (16.0, 1.0)),
     "moderate": ((1.0, 1.0), (14.0, 17.5)),
     "complex": ((2.5, 17.5), (16.0, 1.0)),
 }

@@ -104,9 +104,12 @@ class TD3:
         self.actor_t = copy.deepcopy(self.actor)
         self.critic1_t = copy.deepcopy(self.critic1)
         self.critic2_t = copy.deepcopy(self.critic2)
-        self.actor_opt = torch.optim.Adam(self.actor.parameters(), lr=cfg.actor_lr)
+        # fused Adam: one kernel per step instead of a loop over parameters (the same update)
+        self.actor_opt = torch.optim.Adam(self.actor.parameters(), lr=cfg.actor_lr, fused=True)
         self.critic_opt = torch.optim.Adam(
-            list(self.critic1.parameters()) + list(self.critic2.parameters()), lr=cfg.critic_lr
+            list(self.critic1.parameters()) + list(self.critic2.parameters()),
+            lr=cfg.critic_lr,
+            fused=True,
         )
         self.n_updates = 0
         self.gen = torch.Generator().manual_seed(seed + 1)
