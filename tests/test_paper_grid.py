@@ -8,6 +8,8 @@ and its one-line errors.
 from __future__ import annotations
 
 import json
+import sys
+from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
@@ -23,6 +25,9 @@ from ugv_stack.experiments import grid_planners as gp
 from ugv_stack.experiments import layouts
 from ugv_stack.experiments.dqn import DQNAgent, DQNConfig, QNetwork, ReplayBuffer
 from ugv_stack.experiments.grid_run import eval_greedy, grid_metrics, train_grid
+
+sys.path.insert(0, str(Path(__file__).parent))
+from interrupt_support import interrupt_when  # noqa: E402
 
 TINY = ["SFFF", "FHFF", "FFFF", "FFFG"]  # 4x4, one crop; shortest path 6 moves
 TINY_CFG = DQNConfig(epsilon_decay=0.98, target_update_steps=100, hidden=(32, 32))
@@ -94,11 +99,53 @@ def test_malformed_map_is_a_one_line_user_error(desc, needle):
     assert needle in str(e.value) and "\n" not in str(e.value)
 
 
-def test_paper_maps_are_the_layouts():
-    assert paper_map("8x8") == layouts()["grid_maps"]["8x8"]
-    assert (len(paper_map("10x10")), len(paper_map("10x10")[0])) == (15, 10)
+@pytest.mark.parametrize(
+    "name, shape, crops, goal",
+    [("8x8", (8, 8), 12, (7, 7)), ("10x10", (15, 10), 29, (14, 9))],  # 10x10: 15 rows in code
+)
+def test_paper_maps_have_their_known_shape(name, shape, crops, goal):
+    desc = paper_map(name)
+    assert (len(desc), len(desc[0])) == shape and all(len(r) == shape[1] for r in desc)
+    assert "".join(desc).count("H") == crops and "".join(desc).count("F") == (
+        shape[0] * shape[1] - crops - 2
+    )
+    env = FarmGridEnv(map_name=name)
+    assert (env.start, env.goal, env.n_states) == ((0, 0), goal, shape[0] * shape[1])
+    if name == "8x8":  # three rows of four crop plants, two cells in from each side
+        assert [r for r, row in enumerate(desc) if "H" in row] == [1, 3, 5]
+        assert all(desc[r] == "FFHHHHFF" for r in (1, 3, 5))
     with pytest.raises(UserError, match="unknown grid map"):
         paper_map("9x9")
+
+
+@pytest.mark.parametrize("slippery", [False, True])
+def test_dp_transition_model_is_what_the_env_does(slippery):
+    """For every cell and action of the 8x8, the env's next cells (set by hand, stepped 300
+    seeded times when slippery) are the DP model's, with its probabilities (1/3 per slip
+    direction, merged where two directions land in the same cell), within 4.5 sigma."""
+    desc = paper_map("8x8")
+    nxt, landing = gp.transition(desc, slippery)
+    env = FarmGridEnv(desc=desc, is_slippery=slippery)
+    env.reset(seed=11)
+    n_draws = 300 if slippery else 1
+    for i in range(env.n_states):
+        cell = divmod(i, env.ncol)
+        for a in range(4):
+            want: dict[int, float] = {}
+            for j in nxt[i, a]:
+                want[int(j)] = want.get(int(j), 0.0) + 1 / nxt.shape[2]
+            seen: dict[int, int] = {}
+            for _ in range(n_draws):
+                env.cell, env._steps = cell, 0
+                obs, r, term, _, info = env.step(a)
+                j = env.index(info["cell"])
+                assert obs.argmax() == j and r == float(landing[j] == 1)
+                assert term == (landing[j] != 0)
+                seen[j] = seen.get(j, 0) + 1
+            assert set(seen) == set(want), (cell, a, seen, want)
+            for j, p in want.items():
+                sigma = (p * (1 - p) / n_draws) ** 0.5
+                assert abs(seen[j] / n_draws - p) <= 4.5 * sigma + 1e-12, (cell, a, seen, want)
 
 
 # -- planners and dynamic programming ---------------------------------------------------------
@@ -283,14 +330,39 @@ def test_cli_table_with_slippery_references(tmp_path, capsys):
     )
     assert rc == 0
     text = capsys.readouterr().out
-    for needle in ("A*", "Dijkstra", "A*-replan", "DP optimum", "Expanded nodes", "52"):
+    for needle in ("A*", "Dijkstra", "A*-replan", "DP optimum", "Expanded nodes"):
         assert needle in text, needle
+    (row,) = [line for line in text.splitlines() if line.startswith("Expanded nodes")]
+    # columns A*, Dijkstra, A*-replan, DP optimum; Dijkstra expands 52 of the 8x8's cells
+    assert row.split()[2:] == [str(gp.astar(paper_map("8x8")).expanded), "52", "-", "-"], row
+
+
+def test_planners_exact_success_honours_max_steps(tmp_path, capsys):
+    """The 8x8 plan is 14 moves: with --max-steps 10 the episode ends first, so the played
+    and the exact success are both 0; with 14 moves both are 1."""
+
+    def planners(max_steps: int) -> dict:
+        argv = ["paper", "grid", "--algos", "astar,dijkstra", "--json", "--eval-episodes", "2"]
+        argv += ["--max-steps", str(max_steps), "--out", str(tmp_path / str(max_steps))]
+        assert main(argv) == 0
+        return json.loads(capsys.readouterr().out)["results"]
+
+    for name, r in planners(10).items():
+        assert r["path_moves"] == 14
+        assert r["eval"]["success_rate"] == 0.0 and r["eval"]["exact_success"] == 0.0, name
+        assert r["eval"]["outcomes"] == {"timeout": 2}
+    for name, r in planners(14).items():
+        assert r["eval"]["success_rate"] == 1.0 and r["eval"]["exact_success"] == 1.0, name
 
 
 @pytest.mark.parametrize(
     "argv, needles",
     [
         (["--map", "9x9"], ["--map", "invalid choice"]),
+        (["--max-steps", "50001"], ["--max-steps", "from 1 to 50000"]),
+        (["--max-steps", "0"], ["--max-steps", "from 1 to 50000"]),
+        (["--seed", str(2**32)], ["--seed", "from 0 to 4294967295"]),
+        (["--seed", "-1"], ["--seed", "from 0 to 4294967295"]),
         (["--algos", "dqn,ppo"], ["--algos", "'ppo'"]),
         (["--episodes", "0"], ["--episodes", ">= 1"]),
     ],
@@ -319,3 +391,18 @@ def test_cli_workers_give_the_same_runs_as_one_process(tmp_path, capsys):
         }
 
     assert run(2) == run(1)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("whole_group", [True, False], ids=["ctrl-c", "main-only"])
+def test_ctrl_c_with_workers_stops_at_once(tmp_path, whole_group):
+    """Three learners on two workers with a long budget: SIGINT once the first has started
+    ends the command within seconds, exit 130, no traceback, and the third never starts."""
+    argv = ["paper", "grid", "--algos", "dqn,double,dueling", "--workers", "2"]
+    argv += ["--episodes", "100000", "--out", str(tmp_path / "g")]
+    rc, err, after = interrupt_when(argv, lambda e: "%|" in e, tmp_path, whole_group=whole_group)
+    assert rc == 130, (rc, after, err)
+    assert after < 20, (after, err)
+    assert "Traceback" not in err and err.rstrip().endswith("ugv-stack: interrupted"), err
+    assert "dueling" not in err  # the third learner's bar never appeared
+    assert not (tmp_path / "g" / "summary.json").exists()

@@ -4,6 +4,8 @@ through the command, determinism, and bad input."""
 from __future__ import annotations
 
 import json
+import sys
+from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
@@ -15,6 +17,9 @@ from sim.plane import DEFAULT_ROUTES, SCENARIOS, FarmPlaneEnv, in_buffer, segmen
 from ugv_stack.cli import main
 from ugv_stack.experiments import layouts
 from ugv_stack.experiments.plane_run import aggregate, plane_metrics, trailing_mean, train_plane
+
+sys.path.insert(0, str(Path(__file__).parent))
+from interrupt_support import interrupt_when  # noqa: E402
 
 TINY = {"hidden": [16, 16], "batch_size": 32, "learning_starts": 100}
 
@@ -37,14 +42,30 @@ def test_env_passes_gymnasium_checker(scenario):
     assert info["outcome"] is None
 
 
-def test_obstacles_are_the_papers_and_routes_lie_outside_every_buffer():
+@pytest.mark.parametrize(
+    "scenario, count, area, inside, outside",
+    [  # rectangles and covered area of the authors' layouts; a point in and one out of them
+        ("simple", 6, 78.0, (3.5, 13.0), (1.0, 1.0)),
+        ("moderate", 7, 76.0, (10.5, 5.5), (1.0, 19.0)),
+        ("complex", 7, 89.0, (2.5, 6.5), (19.0, 19.0)),
+    ],
+)
+def test_layouts_have_their_known_obstacles(scenario, count, area, inside, outside):
+    env = FarmPlaneEnv(scenario)
+    assert len(env.obstacles) == count
+    assert sum(w * h for _, _, w, h in env.obstacles) == pytest.approx(area)
+    for x, y, w, h in env.obstacles:  # [x, y, width, height], inside the square
+        assert w > 0 and h > 0 and 0 <= x and x + w <= 20 and 0 <= y and y + h <= 20
+    assert any(in_buffer(inside, r, 0.0) for r in env.obstacles)
+    assert not any(in_buffer(outside, r, 0.2) for r in env.obstacles)
+
+
+def test_routes_lie_outside_every_buffer_and_bad_routes_are_refused():
     data = layouts()["continuous_2d"]
     buffer = data["obstacle_buffer"]
+    assert buffer == 0.2
     for scenario in SCENARIOS:
         env = FarmPlaneEnv(scenario)
-        assert [list(r) for r in env.obstacles] == [
-            [float(v) for v in r] for r in data["layouts"][scenario]
-        ]
         for p in (env.start, env.goal):
             assert not any(in_buffer(p, r, buffer) for r in env.obstacles), (scenario, p)
     # the JSON's first pair does not fit the complex layout: the start is inside an obstacle
@@ -173,6 +194,17 @@ def test_metrics_none_when_never_and_windows_must_be_full():
     m = plane_metrics(_rows([("success", 10)] * 100))
     assert m["convergence_start_episode"] == 100 == m["converged_episode"]
     assert m["stability"] is None  # no episode after the start
+    rows = _rows([("success", 10)] * 100)
+    missed = plane_metrics(rows, {"path_length": 3.25, "reached_goal": False, "steps": 100})
+    assert missed["path_length"] is None and missed["greedy_path_length"] == 3.25
+    hit = plane_metrics(rows, {"path_length": 20.5, "reached_goal": True, "steps": 25})
+    assert hit["path_length"] == hit["greedy_path_length"] == 20.5
+    assert aggregate([missed, hit])["path_length"] == {
+        "values": [None, 20.5],
+        "mean": 20.5,
+        "n": 1,
+        "none": 1,
+    }
     agg = aggregate([{"converged_episode": 100}, {"converged_episode": None}, {}])
     assert agg["converged_episode"] == {
         "values": [100, None, None],
@@ -236,7 +268,11 @@ def test_command_end_to_end_json_and_figures(tmp_path, capsys):
         block = s["scenarios"]["simple"]["algos"][algo]
         (m,) = block["per_seed"]
         assert m["episodes"] == 3 and m["converged_episode"] is None
-        assert m["path_length"] > 0 and m["speed"]["updates_per_s"] > 0
+        assert m["greedy_path_length"] > 0 and m["speed"]["updates_per_s"] > 0
+        assert m["greedy"]["path_length"] == m["greedy_path_length"]
+        # the paper's path length is the path to the goal: none for an actor that missed it
+        want = m["greedy_path_length"] if m["reached_goal"] else None
+        assert m["path_length"] == want
         assert block["mean"]["converged_episode"] == {
             "values": [None],
             "mean": None,
@@ -256,6 +292,28 @@ def test_command_end_to_end_json_and_figures(tmp_path, capsys):
         (["--episodes", "0"], "exit", "--episodes"),
         (["--algos", "td3,sac"], 2, "--algos: unknown algorithm 'sac'"),
         (["--set", "nonsense=1"], 2, "no hyperparameter 'nonsense'"),
+        (["--set", "tau=5"], 2, "--set tau: must be in (0, 1], got 5"),
+        (["--set", "learning_starts=-5"], 2, "--set learning_starts: must be >= 0"),
+        (["--algos", "td3", "--set", "expl_noise=-1"], 2, "--set expl_noise: must be >= 0"),
+        (["--set", "batch_size=1.7"], 2, "--set batch_size: expected an integer, got 1.7"),
+        (["--set", "actor_lr=true"], 2, "--set actor_lr: expected a number, got True"),
+        (["--set", "hidden=[]"], 2, "--set hidden: expected a non-empty list"),
+        (["--set", "n_envs=4"], 2, "--set n_envs: the plane trains one environment per run"),
+        (
+            [
+                "--set",
+                "buffer_size=1e12",
+                "--scenario",
+                "simple",
+                "--workers",
+                "1",
+                "--no-progress",
+            ],
+            2,
+            "--set buffer_size: 1000000000000 transitions do not fit in memory",
+        ),
+        (["--seed", "4294967296"], "exit", "--seed: must be an integer from 0 to 4294967295"),
+        (["--seed", "4294967295", "--seeds", "2"], 2, "--seeds: the last seed"),
     ],
 )
 def test_bad_input_is_one_line_error(extra, code, needle, tmp_path, capsys):
@@ -269,3 +327,24 @@ def test_bad_input_is_one_line_error(extra, code, needle, tmp_path, capsys):
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and " error: " in err[0] and needle in err[0], err
     assert not (tmp_path / "summary.json").exists()
+
+
+@pytest.mark.slow
+def test_ctrl_c_with_workers_stops_at_once_and_keeps_the_checkpoints(tmp_path):
+    """Four jobs on two workers with a long budget: SIGINT (Ctrl-C, to the process group) once
+    the first has started ends the command within seconds, exit 130, no traceback; the two
+    running jobs keep their checkpoints and no further job starts."""
+    out = tmp_path / "p"
+    argv = ["paper", "plane", "--scenario", "simple", "--seeds", "2", "--workers", "2"]
+    argv += ["--episodes", "3000", "--preset", "fast", "--no-progress", "--out", str(out)]
+    argv += ["--set", "hidden=[16,16]", "--set", "learning_starts=100"]
+    first = out / "simple" / "td3" / "seed0" / "config.json"
+    rc, err, after = interrupt_when(argv, lambda _: first.is_file(), tmp_path)
+    assert rc == 130, (rc, after, err)
+    assert after < 20, (after, err)
+    assert "Traceback" not in err and err.rstrip().endswith("ugv-stack: interrupted"), err
+    started = sorted(p.parent.relative_to(out) for p in out.glob("*/*/*/config.json"))
+    assert len(started) <= 2, started
+    for job in started:
+        assert (out / job / "checkpoints" / "last.pt").is_file(), job
+    assert not (out / "summary.json").exists()

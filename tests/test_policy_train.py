@@ -233,3 +233,55 @@ def test_heuristic_warmup_fills_the_buffer_with_the_heuristic_s_actions(tmp_path
         _train(tmp_path, "td3", 10, overrides={"warmup": "magic"})
     with pytest.raises(UserError, match="--reward: unknown reward 'nope'"):
         Trainer(TrainSpec(n_workers=0, steps=10, out=str(tmp_path / "r"), reward="nope"))
+
+
+@pytest.mark.parametrize(
+    "algo, over, needle",
+    [
+        ("td3", {"expl_noise": -1}, "--set expl_noise: must be >= 0"),
+        ("ddpg", {"ou_sigma": -0.5}, "--set ou_sigma: must be >= 0"),
+        ("td3", {"learning_starts": -5}, "--set learning_starts: must be >= 0"),
+        ("td3", {"grad_clip": -1.0}, "--set grad_clip: must be >= 0"),
+        ("td3", {"tau": 5}, "--set tau: must be in (0, 1]"),
+        ("ddpg", {"gamma": 1.01}, "--set gamma: must be in (0, 1]"),
+        ("td3", {"gamma": 0}, "--set gamma: must be > 0"),
+        ("td3", {"batch_size": 1.7}, "--set batch_size: expected an integer"),
+        ("td3", {"learning_starts": 1.5}, "--set learning_starts: expected an integer"),
+        ("td3", {"policy_delay": True}, "--set policy_delay: expected an integer"),
+        ("td3", {"actor_lr": True}, "--set actor_lr: expected a number"),
+        ("ddpg", {"critic_lr": "fast"}, "--set critic_lr: expected a number"),
+        ("td3", {"hidden": []}, "--set hidden: expected a non-empty list"),
+        ("td3", {"hidden": [64, 1.5]}, "--set hidden: expected a non-empty list"),
+        ("td3", {"hidden": [64, 0]}, "--set hidden: must be > 0"),
+    ],
+)
+def test_bad_hyperparameter_values_are_one_line_user_errors(algo, over, needle):
+    from ugv_stack.policy.train import _make_config
+
+    with pytest.raises(UserError) as e:
+        _make_config(TrainSpec(algo=algo, overrides=over))
+    assert str(e.value).startswith(needle) and "\n" not in str(e.value), str(e.value)
+
+
+def test_good_hyperparameter_values_keep_their_types():
+    from ugv_stack.policy.train import _make_config
+
+    over = {"buffer_size": 1e5, "batch_size": 64.0, "hidden": [32, 32.0], "actor_lr": 1}
+    over |= {"tau": 1, "gamma": 1.0, "expl_noise": 0, "learning_starts": 0}
+    cfg = _make_config(TrainSpec(algo="td3", overrides=over))
+    assert (cfg.buffer_size, cfg.batch_size, cfg.hidden) == (100_000, 64, (32, 32))
+    assert type(cfg.buffer_size) is int and type(cfg.actor_lr) is float and cfg.actor_lr == 1.0
+    assert (cfg.tau, cfg.gamma, cfg.expl_noise, cfg.learning_starts) == (1.0, 1.0, 0.0, 0)
+
+
+def test_learning_starts_zero_waits_for_one_batch(tmp_path):
+    """learning_starts 0: the first update comes once the buffer holds a batch (128 here), one
+    update per step after that, so 200 steps give 72 updates, none from an empty buffer."""
+    tr, _ = _train(tmp_path, "td3", 200, overrides={"learning_starts": 0})
+    assert tr.env_steps == 200 and tr.agent.n_updates == 200 - TOY["batch_size"]
+
+
+def test_a_buffer_too_large_for_memory_is_a_user_error(tmp_path):
+    with pytest.raises(UserError) as e:
+        _train(tmp_path, "ddpg", 10, overrides={"buffer_size": 10**12})
+    assert str(e.value) == "--set buffer_size: 1000000000000 transitions do not fit in memory"

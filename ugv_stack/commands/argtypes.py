@@ -5,6 +5,9 @@ from __future__ import annotations
 
 import argparse
 import math
+from collections.abc import Callable
+
+SEED_MAX = 2**32 - 1  # the largest seed numpy's legacy seeding and every torch seeding accept
 
 
 def _float(text: str) -> float:
@@ -57,6 +60,22 @@ def positive_int(text: str) -> int:
     """An integer >= 1 (counts)."""
     v = _int(text)
     return _require(v, v >= 1, "an integer >= 1", text)
+
+
+def int_between(lo: int, hi: int) -> Callable[[str], int]:
+    """The type ``an integer lo..hi`` (both included)."""
+
+    def check(text: str) -> int:
+        v = _int(text)
+        return _require(v, lo <= v <= hi, f"an integer from {lo} to {hi}", text)
+
+    check.__name__ = f"int_{lo}_{hi}"
+    return check
+
+
+def seed(text: str) -> int:
+    """A random seed: an integer from 0 to SEED_MAX (2**32 - 1)."""
+    return int_between(0, SEED_MAX)(text)
 
 
 class OneLineParser(argparse.ArgumentParser):

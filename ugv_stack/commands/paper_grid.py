@@ -28,7 +28,7 @@ import statistics
 import time
 from pathlib import Path
 
-from ugv_stack.commands.argtypes import nonneg_int, positive_int
+from ugv_stack.commands.argtypes import int_between, positive_int, seed
 
 LEARNERS = ("dqn", "double", "dueling")
 PLANNERS = ("astar", "dijkstra")
@@ -43,6 +43,7 @@ LABELS = {
     "replan": "A*-replan",
     "optimum": "DP optimum",
 }
+MAX_STEPS_CAP = 50_000  # --max-steps at most this: the authors' own episode cap [moves]
 PLAN_REPEATS = 101  # planner runs timed; the median is reported
 SMOOTHING = 0.99  # moves.png smoothing factor (the paper's)
 
@@ -76,7 +77,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--episodes", type=positive_int, default=10_000, help="training episodes (default 10000)"
     )
-    p.add_argument("--seed", type=nonneg_int, default=0)
+    p.add_argument("--seed", type=seed, default=0, help="random seed, 0..2**32-1 (default 0)")
     p.add_argument(
         "--slippery", action="store_true", help="FrozenLake's is_slippery (1/3 intended move)"
     )
@@ -88,9 +89,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument(
         "--max-steps",
-        type=positive_int,
+        type=int_between(1, MAX_STEPS_CAP),
         default=200,
-        help="moves before an episode is truncated (default 200, FrozenLake's 8x8 limit)",
+        help="moves before an episode is truncated (default 200, FrozenLake's 8x8 limit; at "
+        f"most {MAX_STEPS_CAP}, the authors' cap)",
     )
     p.add_argument(
         "--workers",
@@ -110,8 +112,10 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 # -- the work ---------------------------------------------------------------------------------
 def _train_one(job: dict) -> dict:
-    """Train and evaluate one learner (top-level so a spawned worker can run it)."""
+    """Train and evaluate one learner (top-level so a spawned worker can run it). In a worker
+    it stops (KeyboardInterrupt) before its next episode once the main process asks."""
     from ugv_stack.experiments.grid_run import eval_greedy, grid_metrics, train_grid
+    from ugv_stack.experiments.jobs import stop_requested
 
     res = train_grid(
         job["variant"],
@@ -123,6 +127,7 @@ def _train_one(job: dict) -> dict:
         progress=job["progress"],
         max_steps=job["max_steps"],
         progress_position=job["position"],
+        stop=stop_requested,
     )
     ev = eval_greedy(res, episodes=job["eval_episodes"])
     return {
@@ -149,7 +154,8 @@ def _plan_one(name: str, desc: list[str], slippery: bool, max_steps: int, eval_e
     actions = gp.plan_actions(desc, plan.path)
     table = gp.open_loop_policy(desc, actions)
     ev = rollout(desc, table, slippery, max_steps, eval_eps, seed + 12_345)
-    ev["exact_success"] = gp.success_probability(desc, table, slippery)
+    # the episode ends after max_steps moves: only that much of the plan can be played
+    ev["exact_success"] = gp.success_probability(desc, table[:max_steps], slippery)
     return {
         "kind": "planner",
         "label": LABELS[name],
@@ -211,14 +217,11 @@ def _run(a: argparse.Namespace) -> int:
         for i, v in enumerate(learners)
     ]
     if a.workers > 1 and len(jobs) > 1:
-        import multiprocessing as mp
-        from concurrent.futures import ProcessPoolExecutor
+        from ugv_stack.experiments.jobs import run_jobs
 
-        with ProcessPoolExecutor(
-            max_workers=min(a.workers, len(jobs)), mp_context=mp.get_context("spawn")
-        ) as ex:
-            for v, r in zip(learners, ex.map(_train_one, jobs), strict=True):
-                results[v] = r
+        # Ctrl-C: the running learners stop before their next episode, no further one starts
+        for v, r in zip(learners, run_jobs(_train_one, jobs, a.workers), strict=True):
+            results[v] = r
     else:
         for v, job in zip(learners, jobs, strict=True):
             results[v] = _train_one(job)
@@ -455,6 +458,8 @@ def _plots(out: Path, desc, a, results: dict, refs: dict) -> list[str]:
             plan = [tuple(c) for c in r["path"]], "success"
             if a.slippery:
                 plan = played(gp.open_loop_policy(desc, r["actions"]))
+            elif len(r["actions"]) > a.max_steps:  # the episode ends before the plan does
+                plan = plan[0][: a.max_steps + 1], "timeout"
             panels.append((LABELS[n], *plan, None))
     if a.slippery:
         rp = np.asarray(refs["replan"]["eval"]["policy"])

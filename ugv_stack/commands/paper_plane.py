@@ -22,7 +22,7 @@ import threading
 import time
 from pathlib import Path
 
-from ugv_stack.commands.argtypes import nonneg_int, positive_int
+from ugv_stack.commands.argtypes import SEED_MAX, positive_int, seed
 from ugv_stack.errors import UserError
 
 SCENARIOS = ("simple", "moderate", "complex")
@@ -67,7 +67,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         default=DEFAULT_EPISODES,
         help=f"training episodes per run (default {DEFAULT_EPISODES})",
     )
-    p.add_argument("--seed", type=nonneg_int, default=0, help="first seed (default 0)")
+    p.add_argument("--seed", type=seed, default=0, help="first seed, 0..2**32-1 (default 0)")
     p.add_argument(
         "--seeds",
         type=positive_int,
@@ -116,17 +116,22 @@ def _init_worker(queue) -> None:
     _QUEUE = queue
 
 
-def _job(job: dict) -> dict:
-    """One (algo, scenario, seed) run in a worker process; reports progress on the queue."""
+def _job(job: dict) -> dict | None:
+    """One (algo, scenario, seed) run in a worker process; reports progress on the queue.
+    Returns None without training when the main process has already asked the jobs to stop,
+    and ends the training early (with its checkpoint) when it asks during the run."""
+    from ugv_stack.experiments.jobs import stop_requested
     from ugv_stack.experiments.plane_run import train_plane
 
+    if stop_requested():
+        return None
     idx = job.pop("idx")
 
     def tell(n: int) -> None:
         if _QUEUE is not None and (n % PROGRESS_EVERY == 0 or n == job["episodes"]):
             _QUEUE.put((idx, n))
 
-    return train_plane(**job, on_episode=tell).to_dict()
+    return train_plane(**job, on_episode=tell, stop=stop_requested).to_dict()
 
 
 def _parse_algos(text: str) -> list[str]:
@@ -174,10 +179,10 @@ def _run_jobs(jobs: list[dict], workers: int, bar) -> list[dict]:
         return results
 
     import multiprocessing as mp
-    from concurrent.futures import ProcessPoolExecutor
 
-    ctx = mp.get_context("spawn")
-    queue = ctx.Queue()
+    from ugv_stack.experiments.jobs import run_jobs
+
+    queue = mp.get_context("spawn").Queue()
 
     def drain() -> None:
         while True:
@@ -188,23 +193,12 @@ def _run_jobs(jobs: list[dict], workers: int, bar) -> list[dict]:
 
     reader = threading.Thread(target=drain, daemon=True)
     reader.start()
-    pool = ProcessPoolExecutor(
-        max_workers=min(workers, len(jobs)),
-        mp_context=ctx,
-        initializer=_init_worker,
-        initargs=(queue,),
-    )
-    try:
-        futures = [pool.submit(_job, dict(job)) for job in jobs]
-        results = [f.result() for f in futures]
-    except BaseException:  # Ctrl-C or a failed job: start no further jobs
-        pool.shutdown(wait=True, cancel_futures=True)
-        raise
+    try:  # Ctrl-C or a failed job: the running jobs stop early, no further job starts
+        results = run_jobs(_job, jobs, workers, initializer=_init_worker, initargs=(queue,))
     finally:
-        pool.shutdown(wait=True)
         queue.put(None)
         reader.join(timeout=5)
-    if any(r["interrupted"] for r in results):
+    if any(r is None or r["interrupted"] for r in results):
         raise KeyboardInterrupt
     return results
 
@@ -244,7 +238,7 @@ def _table(summary: dict) -> str:
         rows = [
             ("convergence starts", "convergence_start_episode", {}, "start"),
             ("completely converged", "converged_episode", {}, "converged"),
-            ("path length (greedy)", "path_length", {"digits": 2}, "path"),
+            ("path length to goal (greedy)", "path_length", {"digits": 2}, "path"),
             ("stability measure", "stability", {"digits": 2, "pct": True}, "stab"),
             ("training time (min)", "training_time_s", {"scale": 1 / 60, "digits": 1}, "min"),
             ("time to converge (min)", "time_to_converge_s", {"scale": 1 / 60, "digits": 1}, None),
@@ -286,6 +280,10 @@ def _run(a: argparse.Namespace) -> int:
     )
 
     algos = _parse_algos(a.algos)
+    if a.seed + a.seeds - 1 > SEED_MAX:
+        raise UserError(
+            f"--seeds: the last seed, {a.seed} + {a.seeds} - 1, is above {SEED_MAX} (2**32 - 1)"
+        )
     scenarios = list(SCENARIOS) if a.scenario == "all" else [a.scenario]
     overrides = _parse_set(a.set)
     out = Path(a.out)

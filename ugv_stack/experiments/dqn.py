@@ -12,8 +12,8 @@ Variants (``DQNConfig.variant``):
 * ``"dueling"`` (Wang et al. 2016, the paper's D3QN): dueling value and advantage streams,
   ``Q = V + A - mean_a(A)``, trained with the Double-DQN target.
 
-Targets bootstrap only on ``terminated`` (goal or crop); a timeout is a truncation and
-bootstraps from the real next observation (CleanRL habit).
+Targets cut the bootstrap only on ``terminated`` (goal or crop: ``r`` alone); a timeout is a
+truncation and still bootstraps from the real next observation (CleanRL habit).
 
 Preset ``paper`` (the defaults) is the paper's table ``tab:dqn_hyperparameters``: lr 1e-3,
 gamma 0.99, epsilon from 1.0 multiplied by 0.995 after every episode down to 0.01, replay

@@ -86,6 +86,7 @@ def train_grid(
     config: DQNConfig | None = None,
     progress_position: int = 0,
     eval_every: int = CHECK_EVERY,
+    stop: Callable[[], bool] | None = None,
 ) -> GridTrainResult:
     """Train ``variant`` ("dqn", "double", "dueling") on a paper map or a custom ``desc``.
 
@@ -97,7 +98,8 @@ def train_grid(
     probability is computed (:func:`success_probability`, about a millisecond) and kept in
     ``extra["checkpoints"]`` as (episode, probability): the greedy policy of a DQN can flip
     between updates, so the last ones say more than the single policy left at the end. One
-    seed gives one result (torch and numpy are seeded; one torch thread).
+    seed gives one result (torch and numpy are seeded; one torch thread). ``stop()``, if
+    given, is asked before every episode; True raises KeyboardInterrupt (as a Ctrl-C would).
     """
     import torch
 
@@ -135,6 +137,10 @@ def train_grid(
     env.reset(seed=seed)
     t0 = time.perf_counter()
     for ep in range(cfg.episodes):
+        if stop is not None and stop():
+            if bar is not None:
+                bar.close()
+            raise KeyboardInterrupt
         eps = cfg.epsilon(ep)
         obs, _ = env.reset()
         reward, moves, outcome = 0.0, 0, None

@@ -26,8 +26,10 @@ nothing is decided on fewer than 100 episodes):
 * ``training_time_s``: the learner's wall time for all the episodes; ``time_to_converge_s``:
   its wall time at ``converged_episode`` (the authors' code stops training there, so the paper's
   "training time" is closest to this one).
-* ``path_length``: the length [units] of the greedy path: the trained actor without noise from
-  the start, until the goal or the step limit; ``reached_goal`` says whether it got there.
+* ``path_length``: the length [units] of the greedy path (the trained actor without noise from
+  the start) to the goal: the paper's planned path. None when the greedy actor did not reach
+  the goal within the step limit (``reached_goal`` False); the length of that path, wherever
+  it ended, is ``greedy_path_length``.
 """
 
 from __future__ import annotations
@@ -96,8 +98,14 @@ def plane_spec(
 ):
     """The :class:`~ugv_stack.policy.train.TrainSpec` of one plane run (validated: a bad
     algorithm, preset or override raises :class:`~ugv_stack.errors.UserError` here)."""
+    from ugv_stack.errors import UserError
     from ugv_stack.policy.train import TrainSpec, _make_config
 
+    if "n_envs" in (overrides or {}):
+        raise UserError(
+            "--set n_envs: the plane trains one environment per run (as the paper), not "
+            f"{overrides['n_envs']!r}"
+        )
     spec = TrainSpec(
         algo=algo,
         mode=f"plane-{scenario}",
@@ -146,10 +154,13 @@ def train_plane(
     overrides: dict | None = None,
     env_kwargs: dict | None = None,
     on_episode: Callable[[int], None] | None = None,
+    stop: Callable[[], bool] | None = None,
 ) -> PlaneRun:
     """Train ``algo`` ("td3" | "ddpg") for ``episodes`` episodes in ``scenario`` and roll out
     the greedy actor. ``out`` receives the Trainer's ``metrics.csv``, ``config.json``, plots and
-    ``checkpoints/last.pt``; ``on_episode(n)``, if given, is told each finished episode count.
+    ``checkpoints/last.pt``; ``on_episode(n)``, if given, is told each finished episode count;
+    ``stop()``, if given, is asked after every step, and True ends the training there (with its
+    checkpoint; the run is then ``interrupted``).
     Returns a :class:`PlaneRun` whose ``rows`` are the episodes (episode, reward, steps,
     outcome, wall_s, travelled)."""
     import torch
@@ -162,10 +173,11 @@ def train_plane(
     tr = Trainer(spec, env_fns=[fn], progress=progress)
     seen = [0]
 
-    def on_step(trainer, wall_s: float) -> None:
+    def on_step(trainer, wall_s: float) -> bool:
         if on_episode is not None and trainer.episode != seen[0]:
             seen[0] = trainer.episode
             on_episode(trainer.episode)
+        return stop is not None and stop()
 
     t0 = time.monotonic()
     ck = tr.run(on_step=on_step)
@@ -256,7 +268,8 @@ def plane_metrics(
         "stability_counts": None if n_after is None else [n_below, n_after],
         "training_time_s": None if training_time_s is None else round(training_time_s, 2),
         "time_to_converge_s": t_conv,
-        "path_length": g.get("path_length"),
+        "path_length": g.get("path_length") if g.get("reached_goal") else None,
+        "greedy_path_length": g.get("path_length"),
         "reached_goal": g.get("reached_goal"),
         "greedy_steps": g.get("steps"),
         "final_success_rate": round(float(succ[last].mean()), 4) if len(rows) else None,

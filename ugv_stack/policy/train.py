@@ -126,21 +126,7 @@ def _make_config(spec: TrainSpec):
     for k, v in spec.overrides.items():
         if not hasattr(cfg, k):
             raise UserError(f"--set: {spec.algo} has no hyperparameter {k!r}")
-        cur = getattr(cfg, k)
-        try:
-            val = tuple(int(x) for x in v) if isinstance(cur, tuple) else type(cur)(v)
-        except (TypeError, ValueError):
-            want = (
-                "a list of integers, e.g. [128,128]"
-                if isinstance(cur, tuple)
-                else type(cur).__name__
-            )
-            raise UserError(f"--set {k}: expected {want}, got {v!r}") from None
-        if isinstance(val, float) and not math.isfinite(val):
-            raise UserError(f"--set {k}: must be finite, got {v!r}")
-        if k in _POSITIVE and not all(x > 0 for x in (val if isinstance(val, tuple) else (val,))):
-            raise UserError(f"--set {k}: must be > 0, got {v!r}")
-        setattr(cfg, k, val)
+        setattr(cfg, k, _override(k, getattr(cfg, k), v))
     if cfg.batch_size > cfg.buffer_size:
         raise UserError(
             f"--set: batch_size {cfg.batch_size} is larger than buffer_size {cfg.buffer_size}"
@@ -148,11 +134,63 @@ def _make_config(spec: TrainSpec):
     return cfg
 
 
-# Hyperparameters that must be > 0 (others, e.g. expl_noise or grad_clip, may be 0 = off).
+# Hyperparameters that must be > 0; every other number must be >= 0 (0 = off, e.g. expl_noise
+# or grad_clip; learning_starts 0 = learn from the first full batch).
 _POSITIVE = {
     "actor_lr", "critic_lr", "tau", "gamma", "buffer_size", "batch_size", "hidden",
     "policy_delay", "n_envs", "reward_scale", "updates_per_step",
 }  # fmt: skip
+_AT_MOST_ONE = {"tau", "gamma"}  # in (0, 1]
+
+
+def _integral(x: Any) -> bool:
+    """An integer, or a float with an integral value (1e5); not a bool."""
+    if isinstance(x, bool):
+        return False
+    return isinstance(x, int) or (isinstance(x, float) and x.is_integer())
+
+
+def _override(k: str, cur: Any, v: Any) -> Any:
+    """The ``--set`` value ``v`` (parsed JSON) for hyperparameter ``k`` (current value ``cur``,
+    whose type it must have), checked: a mistake is one line naming ``k``."""
+
+    def expected(want: str) -> UserError:
+        return UserError(f"--set {k}: expected {want}, got {v!r}")
+
+    if isinstance(cur, tuple):
+        if not isinstance(v, list | tuple) or not v or not all(_integral(x) for x in v):
+            raise expected("a non-empty list of integers, e.g. [128,128]")
+        val: Any = tuple(int(x) for x in v)
+    elif isinstance(cur, bool):
+        if not isinstance(v, bool):
+            raise expected("true or false")
+        return v
+    elif isinstance(cur, int):
+        if not _integral(v):
+            raise expected("an integer")
+        val = int(v)
+    elif isinstance(cur, float):
+        if isinstance(v, bool) or not isinstance(v, int | float):
+            raise expected("a number")
+        val = float(v)
+        if not math.isfinite(val):
+            raise UserError(f"--set {k}: must be finite, got {v!r}")
+    elif isinstance(cur, str):
+        return str(v)  # a name; its allowed values are checked where it is used
+    elif isinstance(cur, dict):
+        if not isinstance(v, dict):
+            raise expected("a JSON object")
+        return v
+    else:
+        return v
+    nums = val if isinstance(val, tuple) else (val,)
+    if k in _POSITIVE and not all(x > 0 for x in nums):
+        raise UserError(f"--set {k}: must be > 0, got {v!r}")
+    if any(x < 0 for x in nums):
+        raise UserError(f"--set {k}: must be >= 0, got {v!r}")
+    if k in _AT_MOST_ONE and not val <= 1:
+        raise UserError(f"--set {k}: must be in (0, 1], got {v!r}")
+    return val
 
 
 def load_checkpoint(path: str | Path) -> dict:
@@ -261,7 +299,13 @@ class Trainer:
                 ) from None
             self.init_weights = True
             self.lineage_base = float(ck.get("lineage_wall_s", ck.get("wall_s", 0.0)))
-        self.buffer = ReplayBuffer(self.cfg.buffer_size, n_obs, self.n_act)
+        try:
+            self.buffer = ReplayBuffer(self.cfg.buffer_size, n_obs, self.n_act)
+        except (MemoryError, ValueError):  # numpy: MemoryError, or ValueError when too big
+            self.envs.close()
+            raise UserError(
+                f"--set buffer_size: {self.cfg.buffer_size} transitions do not fit in memory"
+            ) from None
         if resume is not None and (Path(spec.resume).parent / "buffer.npz").is_file():
             self.buffer.load(Path(spec.resume).parent / "buffer.npz")
         shape = (n_envs, self.n_act)
@@ -389,7 +433,8 @@ class Trainer:
         steps_this_run = 0
         try:
             while not self._done(self.wall_prev + time.monotonic() - t0 - paused, steps_this_run):
-                warm = self.buffer.size < cfg.learning_starts
+                # learning needs a full batch in the buffer, whatever learning_starts says
+                warm = self.buffer.size < max(cfg.learning_starts, cfg.batch_size)
                 if warm and not self.init_weights:
                     act = self._warmup_actions(obs)
                 else:
