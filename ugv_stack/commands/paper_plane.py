@@ -144,19 +144,6 @@ def _parse_algos(text: str) -> list[str]:
     return algos
 
 
-def _parse_set(items: list[str] | None) -> dict:
-    over = {}
-    for item in items or []:
-        if "=" not in item:
-            raise UserError(f"--set: expected NAME=VALUE, got {item!r}")
-        k, v = item.split("=", 1)
-        try:
-            over[k] = json.loads(v)
-        except json.JSONDecodeError:
-            over[k] = v
-    return over
-
-
 def _run_jobs(jobs: list[dict], workers: int, bar) -> list[dict]:
     """Run ``jobs`` inline (one worker or one job) or in ``workers`` spawned processes."""
     done = [0] * len(jobs)
@@ -278,6 +265,7 @@ def _run(a: argparse.Namespace) -> int:
         plane_spec,
         plot_scenario,
     )
+    from ugv_stack.policy.train import parse_overrides
 
     algos = _parse_algos(a.algos)
     if a.seed + a.seeds - 1 > SEED_MAX:
@@ -285,7 +273,7 @@ def _run(a: argparse.Namespace) -> int:
             f"--seeds: the last seed, {a.seed} + {a.seeds} - 1, is above {SEED_MAX} (2**32 - 1)"
         )
     scenarios = list(SCENARIOS) if a.scenario == "all" else [a.scenario]
-    overrides = _parse_set(a.set)
+    overrides = parse_overrides(a.set)
     out = Path(a.out)
     for algo in algos:  # a bad --set is one line here, not a worker's traceback
         plane_spec(algo, scenarios[0], a.episodes, a.seed, a.preset, out, overrides)

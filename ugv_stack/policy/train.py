@@ -500,9 +500,11 @@ class Trainer:
         return last_ck
 
 
-def spec_from_args(a) -> TrainSpec:
+def parse_overrides(items: Sequence[str] | None) -> dict:
+    """``--set NAME=VALUE`` items as a dict; a VALUE that is not JSON stays a string (checked
+    later by :func:`_make_config`)."""
     overrides = {}
-    for item in a.set or []:
+    for item in items or []:
         if "=" not in item:
             raise UserError(f"--set: expected NAME=VALUE, got {item!r}")
         k, v = item.split("=", 1)
@@ -510,6 +512,11 @@ def spec_from_args(a) -> TrainSpec:
             overrides[k] = json.loads(v)
         except json.JSONDecodeError:
             overrides[k] = v
+    return overrides
+
+
+def spec_from_args(a) -> TrainSpec:
+    overrides = parse_overrides(a.set)
     if a.episodes is None and a.steps is None and a.minutes is None and not a.resume:
         raise UserError("give a budget: --episodes N, --steps N or --minutes M")
     if not 0 <= a.people <= 8:
