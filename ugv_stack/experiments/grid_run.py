@@ -34,6 +34,7 @@ import numpy as np
 
 from ugv_stack.experiments.dqn import DQNAgent, DQNConfig, ReplayBuffer
 from ugv_stack.experiments.grid_planners import astar, success_probability
+from ugv_stack.stats import trailing_sum
 
 WINDOW = 100  # trailing window [episodes] (the paper's)
 START_LEVEL = 10  # trailing-100 successes that mark the start of convergence
@@ -202,10 +203,7 @@ def train_grid(
 # -- metrics ----------------------------------------------------------------------------------
 def trailing_successes(rows: Sequence[dict], window: int = WINDOW) -> np.ndarray:
     """Trailing-``window`` reward sum at every episode (partial windows at the start)."""
-    r = np.array([float(x["reward"]) for x in rows])
-    c = np.concatenate([[0.0], np.cumsum(r)])
-    i = np.arange(1, len(r) + 1)
-    return c[i] - c[np.maximum(i - window, 0)]
+    return trailing_sum([float(x["reward"]) for x in rows], window)
 
 
 def grid_metrics(rows: Sequence[dict], window: int = WINDOW) -> dict:
@@ -275,21 +273,10 @@ def rollout(
     env.reset(seed=seed)
     moves_ok, outcomes = [], {}
     for _ in range(episodes):
-        env.reset()
-        t, outcome = 0, None
-        while True:
-            if pol.ndim == 2 and t >= pol.shape[0]:
-                outcome = "plan_end"
-                break
-            row = pol[t] if pol.ndim == 2 else pol
-            _, _, terminated, truncated, info = env.step(int(row[env.index(env.cell)]))
-            t += 1
-            if terminated or truncated:
-                outcome = info["outcome"]
-                break
+        cells, outcome = _play(env, pol)
         outcomes[outcome] = outcomes.get(outcome, 0) + 1
         if outcome == "success":
-            moves_ok.append(t)
+            moves_ok.append(len(cells) - 1)
     return {
         "episodes": episodes,
         "success_rate": len(moves_ok) / episodes,
@@ -316,21 +303,27 @@ def trace(
     env.reset(seed=seed)
     cells, outcome = [], None
     for _ in range(tries):
-        env.reset()
-        cells, outcome, t = [env.cell], None, 0
-        while outcome is None:
-            if pol.ndim == 2 and t >= pol.shape[0]:
-                outcome = "plan_end"
-                break
-            row = pol[t] if pol.ndim == 2 else pol
-            _, _, terminated, truncated, info = env.step(int(row[env.index(env.cell)]))
-            cells.append(env.cell)
-            t += 1
-            if terminated or truncated:
-                outcome = info["outcome"]
+        cells, outcome = _play(env, pol)
         if outcome == "success":
             break
     return cells, outcome
+
+
+def _play(env, pol: np.ndarray) -> tuple[list[tuple[int, int]], str]:
+    """One episode of the policy table ``pol`` ((n,) or (T, n)) in ``env`` from a fresh
+    reset (the env's own random stream, seeded once by the caller): the cells visited and the
+    outcome (``"plan_end"`` when a time-indexed table runs out of moves)."""
+    env.reset()
+    cells = [env.cell]
+    while True:
+        t = len(cells) - 1
+        if pol.ndim == 2 and t >= pol.shape[0]:
+            return cells, "plan_end"
+        row = pol[t] if pol.ndim == 2 else pol
+        _, _, terminated, truncated, info = env.step(int(row[env.index(env.cell)]))
+        cells.append(env.cell)
+        if terminated or truncated:
+            return cells, info["outcome"]
 
 
 def eval_greedy(result: GridTrainResult, episodes: int = 100, seed: int | None = None) -> dict:

@@ -44,6 +44,8 @@ from typing import Any
 
 import numpy as np
 
+from ugv_stack.stats import trailing_sum
+
 WINDOW = 100  # trailing window [episodes]
 REWARD_ABOVE = -5.0  # convergence: trailing mean reward above this ...
 STEPS_BELOW = 30  # ... and trailing mean steps below this; also the stability threshold
@@ -214,11 +216,8 @@ def train_plane(
 
 def trailing_mean(x: Sequence[float], window: int = WINDOW) -> np.ndarray:
     """Mean of the last ``window`` values at each index (NaN until the window is full)."""
-    a = np.asarray(x, dtype=np.float64)
-    out = np.full(len(a), np.nan)
-    if len(a) >= window:
-        c = np.concatenate([[0.0], np.cumsum(a)])
-        out[window - 1 :] = (c[window:] - c[:-window]) / window
+    out = trailing_sum(x, window) / window
+    out[: window - 1] = np.nan
     return out
 
 

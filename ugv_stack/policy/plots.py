@@ -6,6 +6,8 @@ from pathlib import Path
 
 import numpy as np
 
+from ugv_stack.stats import trailing_sum
+
 OUTCOME_COLOURS = {
     "success": "tab:green",
     "collision": "tab:red",
@@ -27,7 +29,7 @@ def plot_training(rows: list[dict], out_dir: str | Path, title: str = "") -> lis
         return []
     ep = np.array([int(r["episode"]) for r in rows])
     rew = np.array([float(r["reward"]) for r in rows])
-    trail = np.array([rew[max(0, i - 99) : i + 1].mean() for i in range(len(rew))])
+    trail = trailing_sum(rew, 100) / np.minimum(np.arange(1, len(rew) + 1), 100)
     fig, ax = plt.subplots(figsize=(8, 4))
     ax.plot(ep, rew, lw=0.5, alpha=0.4, label="episode reward")
     ax.plot(ep, trail, lw=2, label="trailing 100 mean")
