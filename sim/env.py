@@ -54,8 +54,11 @@ sight on the planning grid, as the runtime's; 0 = the plain lookahead point); ``
 ``shield`` (apply the onboard
 safety supervisor to every action, as on the robot; adds the reward term ``shield``);
 ``shield_people`` (also give it the true people as tracks); ``global_plan`` "runtime" (the
-runtime's walkway-aware path, v2) or "shortest" (the task's shortest path, v1); ``render_mode``
-"rgb_array" (a top-down picture) or "human" (pybullet GUI).
+runtime's walkway-aware path, v2) or "shortest" (the task's shortest path, v1);
+``encounter_prob`` (dynamic mode, a training curriculum: the share of episodes in which people
+are placed so that one walks into the parked robot within 10 s, when the start allows it;
+``info["encounter"]`` says whether the episode got one; 0, the default, draws as before);
+``render_mode`` "rgb_array" (a top-down picture) or "human" (pybullet GUI).
 
 ## Version History
 * v2: the sub-goals follow the runtime's walkway-aware global plan, not the shortest path. The
@@ -142,6 +145,7 @@ class FarmNavEnv(gym.Env):
         shield: bool = False,
         shield_people: bool = False,
         global_plan: str = "runtime",
+        encounter_prob: float = 0.0,
     ) -> None:
         if mode not in ("static", "dynamic"):
             raise ValueError(f"mode must be 'static' or 'dynamic', got {mode!r}")
@@ -149,8 +153,13 @@ class FarmNavEnv(gym.Env):
             raise ValueError(f"render_mode must be one of {self.metadata['render_modes']}")
         if global_plan not in GLOBAL_PLANS:
             raise ValueError(f"global_plan must be one of {GLOBAL_PLANS}, got {global_plan!r}")
+        if not (0.0 <= float(encounter_prob) <= 1.0):
+            raise ValueError(f"encounter_prob must be in [0, 1], got {encounter_prob!r}")
+        if encounter_prob and mode != "dynamic":
+            raise ValueError("encounter_prob: encounters need people (mode 'dynamic')")
         self.mode = mode
         self.global_plan = global_plan
+        self.encounter_prob = float(encounter_prob)
         self.shield = bool(shield)
         self.shield_people = bool(shield_people)
         self._sup = None
@@ -228,12 +237,14 @@ class FarmNavEnv(gym.Env):
             self.world.set_field(fm)
         self.field = fm
         w = self.world
-        w.reset(self.task.start, seed=world_seed)
+        # Drawn only when encounters are on, so episodes without them are exactly as before.
+        enc = bool(self.encounter_prob) and bool(rng.random() < self.encounter_prob)
+        w.reset(self.task.start, seed=world_seed, encounter=enc)
         self._obs_rng = np.random.default_rng(world_seed ^ 0x5EED)
         for _ in range(10):  # do not start inside a walking person
             if start_pose is not None or self._person_clearance(self.task.start) > 0.5:
                 break
-            w.reset(self.task.start)
+            w.reset(self.task.start, encounter=enc)
         self._path = self._global_path(fm, self.task)
         self._tracker = PathTracker(self._path, self.lookahead_m)
         self._d0 = self._tracker.remaining(self.task.start.x, self.task.start.y)
@@ -389,6 +400,7 @@ class FarmNavEnv(gym.Env):
             contacts=[e.kind for e in self.contacts],
             latency_steps=self._latency,
             field_name=self.field.name,
+            encounter=w.encounter,
             _goal_angle_now=ang,
             _min_range_now=float(sectors.min()) if len(sectors) else math.inf,
         )

@@ -71,6 +71,11 @@ CONTACT_MARGIN = 0.05  # contacts are queried only when a surface is this close 
 START_CLEAR_S = 3.0  # no person comes within START_CLEAR_M of the start for this long [s]
 START_CLEAR_M = 0.6  # [m], robot centre to body surface
 START_REDRAWS = 20  # at most this many redraws of people's positions at reset
+# Encounter episodes (training curriculum): a person walks into the parked robot after the clear
+# start and within ENCOUNTER_S, unless it moves out of the way.
+ENCOUNTER_S = 10.0  # [s]
+ENCOUNTER_M = 0.1  # robot centre to the body surface below this is a contact when parked [m]
+ENCOUNTER_REDRAWS = 40  # draws of people's positions tried for one
 LEFT, RIGHT, CASTER, GUARDS, SCAN_LINK = 0, 1, 2, (3, 4), 5  # URDF joint / link indices
 # Collision filter bits; pybullet collides a pair when (groupA & maskB) OR (groupB & maskA).
 GROUND, OBSTACLE, BODY, WHEEL, GUARD = 1, 2, 4, 8, 16
@@ -363,11 +368,16 @@ class FarmWorld:
         return body
 
     # -- episode --------------------------------------------------------------------------
-    def reset(self, pose: Pose2D, *, seed: int | None = None) -> None:
-        """Place the robot at ``pose`` at rest, restart time; ``seed`` reseeds the noise.
+    def reset(self, pose: Pose2D, *, seed: int | None = None, encounter: bool = False) -> None:
+        """Place the robot at rest at ``pose``, restart time; ``seed`` reseeds the noise.
 
         The engine is rebuilt (about 7 ms) after any stepping, so an episode never depends on
         the ones before it: same seed, same commands, bit-identical trajectory.
+
+        ``encounter`` (dynamic mode, a training curriculum): people are placed so that one
+        walks into the parked robot within ENCOUNTER_S (still clear for START_CLEAR_S), when
+        some placement of at most ENCOUNTER_REDRAWS gives that; otherwise as without it.
+        ``self.encounter`` says whether it did. Without it the draws are exactly as before.
         """
         if seed is not None:
             self.rng = np.random.default_rng(seed)
@@ -388,6 +398,17 @@ class FarmWorld:
             if self.walkers.min_clearance((pose.x, pose.y), START_CLEAR_S) >= START_CLEAR_M:
                 break
             self.walkers = Walkers(paths, self.rng.uniform(0.0, 1.0, len(paths)) * lengths, speed)
+        self.encounter = False
+        if encounter and len(paths):
+            xy = (pose.x, pose.y)
+            for _ in range(ENCOUNTER_REDRAWS):
+                w = Walkers(paths, self.rng.uniform(0.0, 1.0, len(paths)) * lengths, speed)
+                if (
+                    w.min_clearance(xy, START_CLEAR_S) >= START_CLEAR_M
+                    and w.min_clearance(xy, ENCOUNTER_S) < ENCOUNTER_M
+                ):
+                    self.walkers, self.encounter = w, True
+                    break
         pb.changeDynamics(
             self.robot, -1, mass=self._base_mass * self.dr.mass_scale, physicsClientId=c
         )

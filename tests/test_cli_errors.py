@@ -37,6 +37,7 @@ def one_line_error(capsys, *needles: str) -> str:
         (["demo", "--timeout", "-1"], ["--timeout"]),
         (["bench", "link", "--telemetry-s", "nan"], ["--telemetry-s"]),
         (["train", "--algo", "foo"], ["--algo", "invalid choice"]),
+        (["train", "--encounters", "1.5", "--steps", "9"], ["--encounters", "from 0 to 1"]),
     ],
 )
 def test_bad_numbers_and_choices_are_argparse_one_liners(argv, needles, capsys):
@@ -109,6 +110,12 @@ def test_train_on_a_field_with_nothing_to_spray_is_one_line(tmp_path, capsys):
     one_line_error(capsys, "no plants to spray")
     assert main(["eval", "--field", str(f), "--episodes", "1", "--workers", "2"]) == 2
     one_line_error(capsys, "no plants to spray")
+
+
+def test_encounters_without_people_are_one_line(tmp_path, capsys):
+    argv = ["train", "--encounters", "0.5", "--steps", "9", "--out", str(tmp_path / "r")]
+    assert main(argv) == 2
+    one_line_error(capsys, "--encounters", "--mode dynamic")
 
 
 def test_resume_conflicts_are_named(tmp_path, capsys):

@@ -172,6 +172,81 @@ def test_episodes_do_not_start_with_a_person_about_to_walk_into_the_robot():
         w.close()
 
 
+def _lane_world():
+    from sim.world import FarmWorld
+    from ugv_stack.field import field_from_dict
+
+    fm = field_from_dict(
+        {
+            "name": "lane",
+            "size": [10.0, 3.0],
+            "people": [{"waypoints": [[0.5, 1.5], [9.5, 1.5]], "speed": 1.2, "loop": False}],
+        }
+    )
+    return FarmWorld(fm, seed=0, mode="dynamic")
+
+
+def test_encounter_episodes_send_a_person_into_the_parked_robot_after_a_clear_start():
+    from sim.world import ENCOUNTER_M, ENCOUNTER_S, START_CLEAR_M, START_CLEAR_S
+
+    start = Pose2D(2.0, 1.5, 0.0)  # on the person's line: an encounter is always possible
+    w = _lane_world()
+    try:
+        for seed in range(10):
+            w.reset(start, seed=seed, encounter=True)
+            assert w.encounter
+            xy = (start.x, start.y)
+            assert w.walkers.min_clearance(xy, START_CLEAR_S) >= START_CLEAR_M
+            assert w.walkers.min_clearance(xy, ENCOUNTER_S) < ENCOUNTER_M
+        w.reset(Pose2D(2.0, 0.3, 0.0), seed=0, encounter=True)  # 0.95 m beside the line
+        assert not w.encounter  # no placement can make one: drawn as usual
+    finally:
+        w.close()
+
+
+def test_encounters_off_draw_exactly_as_before():
+    """``encounter_prob`` 0 makes no extra draw: the same seeds give the same episodes."""
+    from sim.env import FarmNavEnv
+
+    a = FarmNavEnv(mode="dynamic", reward="progress")
+    b = FarmNavEnv(mode="dynamic", reward="progress", encounter_prob=0.0)
+    for seed in (3, 4):
+        oa, ia = a.reset(seed=seed)
+        ob, ib = b.reset(seed=seed)
+        assert np.array_equal(oa, ob) and ia["pose"] == ib["pose"] and not ia["encounter"]
+        assert np.array_equal(a.world.people_positions(), b.world.people_positions())
+    a.close()
+    b.close()
+
+
+def test_an_encounter_episode_ends_in_a_person_contact_if_the_robot_stays_parked():
+    from sim.env import FarmNavEnv
+    from ugv_stack.policy.train import TRAIN_FIELD_SEEDS
+
+    env = FarmNavEnv(
+        mode="dynamic", field_seeds=TRAIN_FIELD_SEEDS, reward="progress", encounter_prob=1.0
+    )
+    seen = 0
+    for seed in range(40):
+        _, info = env.reset(seed=seed)
+        if not info["encounter"]:
+            continue
+        seen += 1
+        for _ in range(int(11.0 / 0.1)):  # the encounter comes within 10 s
+            _, _, term, trunc, info = env.step(np.array([-1.0, 0.0], np.float32))  # v = 0
+            if term or trunc:
+                break
+        assert info["outcome"] == "person_contact"
+        if seen == 3:
+            break
+    assert seen == 3
+    env.close()
+    with pytest.raises(ValueError, match="encounter_prob"):
+        FarmNavEnv(mode="static", encounter_prob=0.5)
+    with pytest.raises(ValueError, match="encounter_prob"):
+        FarmNavEnv(mode="dynamic", encounter_prob=1.5)
+
+
 def test_gaps_from_matches_gap_from_for_every_command():
     sup = SafetySupervisor()
     pose = Pose2D(0.3, -0.2, 0.7)

@@ -50,6 +50,12 @@ def nonneg(text: str) -> float:
     return _require(v, v >= 0, ">= 0", text)
 
 
+def share(text: str) -> float:
+    """A share (probability) from 0 to 1."""
+    v = finite(text)
+    return _require(v, 0.0 <= v <= 1.0, "a share from 0 to 1", text)
+
+
 def nonneg_int(text: str) -> int:
     """An integer >= 0 (seeds, worker counts where 0 means inline)."""
     v = _int(text)

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from ugv_stack.commands.argtypes import nonneg_int, positive, positive_int
+from ugv_stack.commands.argtypes import nonneg_int, positive, positive_int, share
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -52,6 +52,14 @@ def register(sub: argparse._SubParsersAction) -> None:
         metavar="K",
         help="tracked-people slots in the observation (0: the paper's layout); with --init "
         "from a checkpoint without them, the new inputs start at zero weight",
+    )
+    p.add_argument(
+        "--encounters",
+        type=share,
+        default=0.0,
+        metavar="P",
+        help="dynamic mode: in this share of episodes (0-1) people are placed so that one walks "
+        "into the parked robot within 10 s, so the policy practises getting out of the way",
     )
     p.add_argument(
         "--save-buffer", action="store_true", help="save the replay buffer with checkpoints"

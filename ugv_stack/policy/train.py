@@ -61,6 +61,7 @@ class TrainSpec:
     max_path_m: float | None = None
     people: int = 0  # people slots in the observation (0 = the paper's layout)
     walkway: bool = False  # walkway entries in the observation (layout version 3)
+    encounters: float = 0.0  # share of episodes in which a person walks into the parked robot
     save_buffer: bool = False
     n_workers: int = 1
     overrides: dict = dc_field(default_factory=dict)  # hyperparameter overrides, name -> value
@@ -97,6 +98,8 @@ def farm_env_kwargs(spec: TrainSpec) -> dict:
         kw["max_path_m"] = spec.max_path_m
     if spec.people or spec.walkway:
         kw["layout"] = spec_layout(spec)
+    if spec.encounters:
+        kw["encounter_prob"] = spec.encounters
     kw.update(spec.env_kwargs)
     return kw
 
@@ -227,6 +230,7 @@ class Trainer:
             spec.overrides = old.overrides or spec.overrides
             spec.people = old.people
             spec.walkway = old.walkway
+            spec.encounters = old.encounters
         self.cfg = _make_config(spec)
         self.layout = spec_layout(spec)
         if resume is not None:
@@ -527,6 +531,8 @@ def spec_from_args(a) -> TrainSpec:
             raise UserError(f"--{name}: must be > 0, got {v}")
     if a.field and not Path(a.field).is_file():
         raise UserError(f"--field: {a.field}: file not found")
+    if getattr(a, "encounters", 0.0) and (a.mode or "static") != "dynamic" and not a.resume:
+        raise UserError("--encounters: encounters need people; give --mode dynamic")
     if a.resume and a.init:
         raise UserError(
             "--resume continues a run (its weights, optimiser and settings); --init starts a "
@@ -557,6 +563,7 @@ def spec_from_args(a) -> TrainSpec:
         max_path_m=a.max_path_m,
         people=a.people,
         walkway=a.walkway,
+        encounters=getattr(a, "encounters", 0.0),
         save_buffer=a.save_buffer,
         n_workers=a.workers,
         overrides=overrides,
