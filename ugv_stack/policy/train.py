@@ -339,7 +339,7 @@ class Trainer:
         new = self._fields is None
         if new:
             base = ["episode", "env_steps", "wall_s", "env", "outcome", "reward", "steps"]
-            base += ["path_length_m", "travelled_m"]
+            base += ["path_length_m", "travelled_m", "encounter"]
             self._fields = base + [f"r_{k}" for k in sorted(row["terms"])]
         flat = {k: row.get(k, "") for k in self._fields if not k.startswith("r_")}
         flat.update(

@@ -50,6 +50,7 @@ class _EnvRunner:
                     "terms": dict(self.sums[i]),
                     "path_length_m": float(info.get("path_length_m", float("nan"))),
                     "travelled_m": float(info.get("travelled_m", float("nan"))),
+                    "encounter": int(bool(info.get("encounter", False))),
                 }
                 eps.append((i, summary))
                 o, _ = env.reset()
