@@ -58,6 +58,8 @@ runtime's walkway-aware path, v2) or "shortest" (the task's shortest path, v1);
 ``encounter_prob`` (dynamic mode, a training curriculum: the share of episodes in which people
 are placed so that one walks into the parked robot within 10 s, when the start allows it;
 ``info["encounter"]`` says whether the episode got one; 0, the default, draws as before);
+``encounter_route`` (the person walks into where the robot would be driving its global path at
+0.2 m/s, within 30 s, instead of into the parked robot);
 ``render_mode`` "rgb_array" (a top-down picture) or "human" (pybullet GUI).
 
 ## Version History
@@ -84,7 +86,7 @@ from sim.lidar import LDS01, LidarConfig
 from sim.people import predicted_clearance
 from sim.randomization import DomainRandomization
 from sim.rewards import ANTICIPATE_S, FAILURES, StepState, get_reward
-from sim.world import ContactEvent, FarmWorld
+from sim.world import ENCOUNTER_DT, ContactEvent, FarmWorld
 from ugv_stack.field import FieldMap, load_field
 from ugv_stack.fieldgen import generate_field
 from ugv_stack.global_planner import GlobalPlanner
@@ -110,6 +112,8 @@ CONTROL_DT = 0.1  # control period [s]
 SUCCESS_RADIUS_M = 0.20  # robot centre to spray point [m]
 OBSTACLE_RANGE_M = 0.22  # obstacle penalty below this scan range [m]
 TIME_LIMIT_SLACK_S = 20.0  # [s] added to 2.5 * path_length / v_max
+ENCOUNTER_SPEED_MPS = 0.2  # route encounters: the robot's nominal speed along its path [m/s]
+ENCOUNTER_ROUTE_S = 30.0  # route encounters: the part of the route they may happen on [s]
 CONTACT_OUTCOME = {"plant": "crop_contact", "person": "person_contact"}  # others: collision
 OUTCOME_ORDER = ("person_contact", "crop_contact", "collision")  # most serious first
 DEFAULT_LAYOUT = ObservationLayout()
@@ -146,6 +150,7 @@ class FarmNavEnv(gym.Env):
         shield_people: bool = False,
         global_plan: str = "runtime",
         encounter_prob: float = 0.0,
+        encounter_route: bool = False,
     ) -> None:
         if mode not in ("static", "dynamic"):
             raise ValueError(f"mode must be 'static' or 'dynamic', got {mode!r}")
@@ -160,6 +165,7 @@ class FarmNavEnv(gym.Env):
         self.mode = mode
         self.global_plan = global_plan
         self.encounter_prob = float(encounter_prob)
+        self.encounter_route = bool(encounter_route)
         self.shield = bool(shield)
         self.shield_people = bool(shield_people)
         self._sup = None
@@ -237,15 +243,16 @@ class FarmNavEnv(gym.Env):
             self.world.set_field(fm)
         self.field = fm
         w = self.world
+        self._path = self._global_path(fm, self.task)
         # Drawn only when encounters are on, so episodes without them are exactly as before.
         enc = bool(self.encounter_prob) and bool(rng.random() < self.encounter_prob)
-        w.reset(self.task.start, seed=world_seed, encounter=enc)
+        route = self._nominal_route() if enc and self.encounter_route else None
+        w.reset(self.task.start, seed=world_seed, encounter=enc, route=route)
         self._obs_rng = np.random.default_rng(world_seed ^ 0x5EED)
         for _ in range(10):  # do not start inside a walking person
             if start_pose is not None or self._person_clearance(self.task.start) > 0.5:
                 break
-            w.reset(self.task.start, encounter=enc)
-        self._path = self._global_path(fm, self.task)
+            w.reset(self.task.start, encounter=enc, route=route)
         self._tracker = PathTracker(self._path, self.lookahead_m)
         self._d0 = self._tracker.remaining(self.task.start.x, self.task.start.y)
         self._d = self._d0
@@ -490,6 +497,15 @@ class FarmNavEnv(gym.Env):
             return task.path
         path = self._planner(fm).plan((task.start.x, task.start.y), task.goal)
         return task.path if path is None else path
+
+    def _nominal_route(self) -> np.ndarray:
+        """Where the robot would be every ENCOUNTER_DT seconds driving the global path at
+        ENCOUNTER_SPEED_MPS for at most ENCOUNTER_ROUTE_S (the encounter curriculum's target)."""
+        p = self._path
+        cum = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(p, axis=0).T))])
+        n = int(min(cum[-1] / ENCOUNTER_SPEED_MPS, ENCOUNTER_ROUTE_S) / ENCOUNTER_DT) + 1
+        s = np.minimum(np.arange(n) * ENCOUNTER_DT * ENCOUNTER_SPEED_MPS, cum[-1])
+        return np.column_stack([np.interp(s, cum, p[:, 0]), np.interp(s, cum, p[:, 1])])
 
     @property
     def global_path(self) -> np.ndarray | None:

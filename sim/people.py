@@ -75,6 +75,30 @@ class Walkers:
             out[i] = self._seg[i][j] / max(self._len[i][j], 1e-12) * self.speeds[i]
         return out
 
+    def positions_at(self, times: np.ndarray) -> np.ndarray:
+        """(k, T, 2) positions [m] at each of ``times`` [s], vectorised over the times."""
+        t = np.asarray(times, dtype=np.float64).reshape(-1)
+        out = np.zeros((len(self.paths), len(t), 2))
+        for i, cum in enumerate(self._cum):
+            if cum[-1] <= 0:
+                out[i] = self._poly[i][0]
+                continue
+            s = (float(self.speeds[i]) * t + float(self.phases[i])) % cum[-1]
+            j = np.clip(np.searchsorted(cum, s, side="right") - 1, 0, len(cum) - 2)
+            u = (s - cum[j]) / np.maximum(cum[j + 1] - cum[j], 1e-12)
+            out[i] = self._poly[i][j] + u[:, None] * self._seg[i][j]
+        return out
+
+    def route_clearance(self, route: np.ndarray, dt: float) -> float:
+        """Smallest distance [m] from the point ``route[n]`` at time ``n dt`` [s] to any
+        walker's body surface (inf without walkers)."""
+        route = np.asarray(route, dtype=np.float64).reshape(-1, 2)
+        if not len(self.paths) or not len(route):
+            return float("inf")
+        q = self.positions_at(np.arange(len(route)) * dt)  # (k, T, 2)
+        d = np.hypot(q[..., 0] - route[:, 0], q[..., 1] - route[:, 1]) - self.radii[:, None]
+        return float(d.min())
+
     def min_clearance(self, xy: tuple[float, float], horizon_s: float, dt: float = 0.1) -> float:
         """Smallest distance [m] from ``xy`` to any walker's body surface over [0, horizon_s]."""
         if not len(self.paths):

@@ -76,6 +76,8 @@ START_REDRAWS = 20  # at most this many redraws of people's positions at reset
 ENCOUNTER_S = 10.0  # [s]
 ENCOUNTER_M = 0.1  # robot centre to the body surface below this is a contact when parked [m]
 ENCOUNTER_REDRAWS = 40  # draws of people's positions tried for one
+ENCOUNTER_DT = 0.1  # time step of the encounter checks and of a route's points [s]
+ROUTE_ENCOUNTER_M = 0.3  # the same for a route: its timing is nominal, so a wider miss [m]
 LEFT, RIGHT, CASTER, GUARDS, SCAN_LINK = 0, 1, 2, (3, 4), 5  # URDF joint / link indices
 # Collision filter bits; pybullet collides a pair when (groupA & maskB) OR (groupB & maskA).
 GROUND, OBSTACLE, BODY, WHEEL, GUARD = 1, 2, 4, 8, 16
@@ -368,7 +370,14 @@ class FarmWorld:
         return body
 
     # -- episode --------------------------------------------------------------------------
-    def reset(self, pose: Pose2D, *, seed: int | None = None, encounter: bool = False) -> None:
+    def reset(
+        self,
+        pose: Pose2D,
+        *,
+        seed: int | None = None,
+        encounter: bool = False,
+        route: np.ndarray | None = None,
+    ) -> None:
         """Place the robot at rest at ``pose``, restart time; ``seed`` reseeds the noise.
 
         The engine is rebuilt (about 7 ms) after any stepping, so an episode never depends on
@@ -376,7 +385,9 @@ class FarmWorld:
 
         ``encounter`` (dynamic mode, a training curriculum): people are placed so that one
         walks into the parked robot within ENCOUNTER_S (still clear for START_CLEAR_S), when
-        some placement of at most ENCOUNTER_REDRAWS gives that; otherwise as without it.
+        some placement of at most ENCOUNTER_REDRAWS gives that; otherwise as without it. With
+        ``route`` (n, 2) [m], the robot's nominal position every ENCOUNTER_DT seconds from the
+        start, the person walks into that moving point instead (the robot driving its route).
         ``self.encounter`` says whether it did. Without it the draws are exactly as before.
         """
         if seed is not None:
@@ -403,10 +414,13 @@ class FarmWorld:
             xy = (pose.x, pose.y)
             for _ in range(ENCOUNTER_REDRAWS):
                 w = Walkers(paths, self.rng.uniform(0.0, 1.0, len(paths)) * lengths, speed)
-                if (
-                    w.min_clearance(xy, START_CLEAR_S) >= START_CLEAR_M
-                    and w.min_clearance(xy, ENCOUNTER_S) < ENCOUNTER_M
-                ):
+                if w.min_clearance(xy, START_CLEAR_S) < START_CLEAR_M:
+                    continue
+                if route is None:
+                    met = w.min_clearance(xy, ENCOUNTER_S, ENCOUNTER_DT) < ENCOUNTER_M
+                else:
+                    met = w.route_clearance(route, ENCOUNTER_DT) < ROUTE_ENCOUNTER_M
+                if met:
                     self.walkers, self.encounter = w, True
                     break
         pb.changeDynamics(

@@ -116,6 +116,9 @@ def test_encounters_without_people_are_one_line(tmp_path, capsys):
     argv = ["train", "--encounters", "0.5", "--steps", "9", "--out", str(tmp_path / "r")]
     assert main(argv) == 2
     one_line_error(capsys, "--encounters", "--mode dynamic")
+    argv = ["train", "--mode", "dynamic", "--encounter-route", "--steps", "9"]
+    assert main([*argv, "--out", str(tmp_path / "r")]) == 2
+    one_line_error(capsys, "--encounter-route", "--encounters")
 
 
 def test_resume_conflicts_are_named(tmp_path, capsys):

@@ -204,6 +204,27 @@ def test_encounter_episodes_send_a_person_into_the_parked_robot_after_a_clear_st
         w.close()
 
 
+def test_route_encounters_send_a_person_into_the_robot_driving_its_route():
+    from sim.world import ENCOUNTER_DT, ROUTE_ENCOUNTER_M, START_CLEAR_M, START_CLEAR_S
+
+    start = Pose2D(2.0, 0.4, 0.0)  # 0.85 m beside the person's line, crossing it at 0.2 m/s
+    t = np.arange(0.0, 15.0, ENCOUNTER_DT)
+    route = np.column_stack([np.full_like(t, 2.0), np.minimum(0.4 + 0.2 * t, 2.8)])
+    w = _lane_world()
+    try:
+        for seed in range(6):
+            w.reset(start, seed=seed, encounter=True, route=route)
+            assert w.encounter
+            assert w.walkers.min_clearance((start.x, start.y), START_CLEAR_S) >= START_CLEAR_M
+            q = np.array([w.walkers.positions(float(x)) for x in t])  # (T, k, 2), one by one
+            d = np.hypot(q[..., 0] - route[:, None, 0], q[..., 1] - route[:, None, 1])
+            brute = float((d - w.walkers.radii).min())
+            assert w.walkers.route_clearance(route, ENCOUNTER_DT) == pytest.approx(brute)
+            assert brute < ROUTE_ENCOUNTER_M
+    finally:
+        w.close()
+
+
 def test_encounters_off_draw_exactly_as_before():
     """``encounter_prob`` 0 makes no extra draw: the same seeds give the same episodes."""
     from sim.env import FarmNavEnv
@@ -245,6 +266,16 @@ def test_an_encounter_episode_ends_in_a_person_contact_if_the_robot_stays_parked
         FarmNavEnv(mode="static", encounter_prob=0.5)
     with pytest.raises(ValueError, match="encounter_prob"):
         FarmNavEnv(mode="dynamic", encounter_prob=1.5)
+    env = FarmNavEnv(
+        mode="dynamic",
+        field_seeds=TRAIN_FIELD_SEEDS,
+        reward="progress",
+        encounter_prob=1.0,
+        encounter_route=True,
+    )
+    got = [env.reset(seed=seed)[1]["encounter"] for seed in range(12)]
+    assert any(got)  # some starts and routes allow one (about a quarter on training fields)
+    env.close()
 
 
 def test_gaps_from_matches_gap_from_for_every_command():

@@ -62,6 +62,12 @@ def register(sub: argparse._SubParsersAction) -> None:
         "into the parked robot within 10 s, so the policy practises getting out of the way",
     )
     p.add_argument(
+        "--encounter-route",
+        action="store_true",
+        help="with --encounters: the person walks into where the robot would be driving its "
+        "route at 0.2 m/s (within 30 s), not into the parked robot",
+    )
+    p.add_argument(
         "--save-buffer", action="store_true", help="save the replay buffer with checkpoints"
     )
     p.add_argument(

@@ -62,6 +62,7 @@ class TrainSpec:
     people: int = 0  # people slots in the observation (0 = the paper's layout)
     walkway: bool = False  # walkway entries in the observation (layout version 3)
     encounters: float = 0.0  # share of episodes in which a person walks into the parked robot
+    encounter_route: bool = False  # ... into the robot driving its route, instead
     save_buffer: bool = False
     n_workers: int = 1
     overrides: dict = dc_field(default_factory=dict)  # hyperparameter overrides, name -> value
@@ -100,6 +101,8 @@ def farm_env_kwargs(spec: TrainSpec) -> dict:
         kw["layout"] = spec_layout(spec)
     if spec.encounters:
         kw["encounter_prob"] = spec.encounters
+        if spec.encounter_route:
+            kw["encounter_route"] = True
     kw.update(spec.env_kwargs)
     return kw
 
@@ -231,6 +234,7 @@ class Trainer:
             spec.people = old.people
             spec.walkway = old.walkway
             spec.encounters = old.encounters
+            spec.encounter_route = old.encounter_route
         self.cfg = _make_config(spec)
         self.layout = spec_layout(spec)
         if resume is not None:
@@ -533,6 +537,8 @@ def spec_from_args(a) -> TrainSpec:
         raise UserError(f"--field: {a.field}: file not found")
     if getattr(a, "encounters", 0.0) and (a.mode or "static") != "dynamic" and not a.resume:
         raise UserError("--encounters: encounters need people; give --mode dynamic")
+    if getattr(a, "encounter_route", False) and not getattr(a, "encounters", 0.0):
+        raise UserError("--encounter-route: places the encounters of --encounters P; give P > 0")
     if a.resume and a.init:
         raise UserError(
             "--resume continues a run (its weights, optimiser and settings); --init starts a "
@@ -564,6 +570,7 @@ def spec_from_args(a) -> TrainSpec:
         people=a.people,
         walkway=a.walkway,
         encounters=getattr(a, "encounters", 0.0),
+        encounter_route=getattr(a, "encounter_route", False),
         save_buffer=a.save_buffer,
         n_workers=a.workers,
         overrides=overrides,
