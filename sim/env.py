@@ -162,6 +162,8 @@ class FarmNavEnv(gym.Env):
             raise ValueError(f"encounter_prob must be in [0, 1], got {encounter_prob!r}")
         if encounter_prob and mode != "dynamic":
             raise ValueError("encounter_prob: encounters need people (mode 'dynamic')")
+        if encounter_route and not encounter_prob:
+            raise ValueError("encounter_route: places encounters; give encounter_prob > 0")
         self.mode = mode
         self.global_plan = global_plan
         self.encounter_prob = float(encounter_prob)

@@ -266,6 +266,8 @@ def test_an_encounter_episode_ends_in_a_person_contact_if_the_robot_stays_parked
         FarmNavEnv(mode="static", encounter_prob=0.5)
     with pytest.raises(ValueError, match="encounter_prob"):
         FarmNavEnv(mode="dynamic", encounter_prob=1.5)
+    with pytest.raises(ValueError, match="encounter_route"):
+        FarmNavEnv(mode="dynamic", encounter_route=True)
     env = FarmNavEnv(
         mode="dynamic",
         field_seeds=TRAIN_FIELD_SEEDS,

@@ -144,6 +144,24 @@ def test_trainer_resume_continues_counters_and_buffer(tmp_path):
     assert eps == list(range(1, len(eps) + 1))
 
 
+def test_resume_keeps_the_runs_environment_settings(tmp_path):
+    """A resumed run trains on the environment it was started on (``--shield`` included)."""
+    _, ck = _train(tmp_path, "td3", 300, env_kwargs={"shield": True}, encounters=0.5)
+    spec = TrainSpec(resume=str(ck), steps=600, out=str(tmp_path / "td3"), n_workers=0)
+    tr = Trainer(spec, env_fns=[lambda: PointGoal(4)], progress=False)
+    assert tr.spec.env_kwargs == {"shield": True} and tr.spec.encounters == 0.5
+    tr.envs.close()
+
+
+def test_resume_refuses_a_shield_the_run_did_not_have(tmp_path, capsys):
+    from ugv_stack.cli import main
+
+    _, ck = _train(tmp_path, "td3", 300)
+    assert main(["train", "--resume", str(ck), "--shield", "--out", str(tmp_path / "r")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--shield" in err[0] and "without the shield" in err[0]
+
+
 def test_bad_checkpoint_and_budget_are_user_errors(tmp_path):
     bad = tmp_path / "x.pt"
     bad.write_bytes(b"not a checkpoint")

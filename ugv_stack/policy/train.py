@@ -235,6 +235,7 @@ class Trainer:
             spec.walkway = old.walkway
             spec.encounters = old.encounters
             spec.encounter_route = old.encounter_route
+            spec.env_kwargs = dict(old.env_kwargs or {})  # e.g. --shield: as it was
         self.cfg = _make_config(spec)
         self.layout = spec_layout(spec)
         if resume is not None:
@@ -552,6 +553,13 @@ def spec_from_args(a) -> TrainSpec:
                     f"--{flag} {given}: {a.resume} is a {old.get(flag)} run; --resume continues "
                     f"it as it was (start a new run with --init to change --{flag})"
                 )
+    if a.resume and getattr(a, "shield", False):
+        old = load_checkpoint(a.resume)["spec"]
+        if not (old.get("env_kwargs") or {}).get("shield"):
+            raise UserError(
+                f"--shield: {a.resume} was trained without the shield; --resume continues it as "
+                "it was (start a new run with --init to add --shield)"
+            )
     return TrainSpec(
         algo=a.algo or "td3",
         mode=a.mode or "static",
