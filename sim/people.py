@@ -101,14 +101,8 @@ class Walkers:
 
     def min_clearance(self, xy: tuple[float, float], horizon_s: float, dt: float = 0.1) -> float:
         """Smallest distance [m] from ``xy`` to any walker's body surface over [0, horizon_s]."""
-        if not len(self.paths):
-            return float("inf")
-        best = float("inf")
-        for t in np.arange(0.0, horizon_s + 1e-9, dt):
-            q = self.positions(float(t))
-            d = np.hypot(q[:, 0] - xy[0], q[:, 1] - xy[1]) - self.radii
-            best = min(best, float(d.min()))
-        return best
+        t = np.arange(0.0, horizon_s + 1e-9, dt)
+        return self.route_clearance(np.broadcast_to(np.asarray(xy, np.float64), (len(t), 2)), dt)
 
 
 def predicted_clearance(
