@@ -536,16 +536,16 @@ def spec_from_args(a) -> TrainSpec:
             raise UserError(f"--{name}: must be > 0, got {v}")
     if a.field and not Path(a.field).is_file():
         raise UserError(f"--field: {a.field}: file not found")
-    if getattr(a, "encounters", 0.0) and (a.mode or "static") != "dynamic" and not a.resume:
+    if a.encounters and (a.mode or "static") != "dynamic" and not a.resume:
         raise UserError("--encounters: encounters need people; give --mode dynamic")
-    if getattr(a, "encounter_route", False) and not getattr(a, "encounters", 0.0):
+    if a.encounter_route and not a.encounters:
         raise UserError("--encounter-route: places the encounters of --encounters P; give P > 0")
     if a.resume and a.init:
         raise UserError(
             "--resume continues a run (its weights, optimiser and settings); --init starts a "
             "new run from a checkpoint's weights: give one of them"
         )
-    if a.resume and (a.algo or a.mode):
+    if a.resume and (a.algo or a.mode or a.shield):  # settings --resume cannot change
         old = load_checkpoint(a.resume)["spec"]
         for flag, given in (("algo", a.algo), ("mode", a.mode)):
             if given and given != old.get(flag):
@@ -553,9 +553,7 @@ def spec_from_args(a) -> TrainSpec:
                     f"--{flag} {given}: {a.resume} is a {old.get(flag)} run; --resume continues "
                     f"it as it was (start a new run with --init to change --{flag})"
                 )
-    if a.resume and getattr(a, "shield", False):
-        old = load_checkpoint(a.resume)["spec"]
-        if not (old.get("env_kwargs") or {}).get("shield"):
+        if a.shield and not (old.get("env_kwargs") or {}).get("shield"):
             raise UserError(
                 f"--shield: {a.resume} was trained without the shield; --resume continues it as "
                 "it was (start a new run with --init to add --shield)"
@@ -577,12 +575,12 @@ def spec_from_args(a) -> TrainSpec:
         max_path_m=a.max_path_m,
         people=a.people,
         walkway=a.walkway,
-        encounters=getattr(a, "encounters", 0.0),
-        encounter_route=getattr(a, "encounter_route", False),
+        encounters=a.encounters,
+        encounter_route=a.encounter_route,
         save_buffer=a.save_buffer,
         n_workers=a.workers,
         overrides=overrides,
-        env_kwargs={"shield": True} if getattr(a, "shield", False) else {},
+        env_kwargs={"shield": True} if a.shield else {},
         command="ugv-stack " + " ".join(shlex.quote(x) for x in sys.argv[1:]),
     )
 
