@@ -96,11 +96,13 @@ from ugv_stack.perception.scan import clean_scan, scan_sectors
 from ugv_stack.perception.tracker import Track
 from ugv_stack.planning import LOS_CLEARANCE_M, Grid, build_grid
 from ugv_stack.policy.observation import (
+    CONFLICT_ENTRIES,
     PERSON_SLOT,
     WALKWAY_ENTRIES,
     ObservationLayout,
     action_to_twist,
     build_observation,
+    conflict_entries,
     goal_in_robot_frame,
     people_slots,
     twist_to_action,
@@ -196,6 +198,9 @@ class FarmNavEnv(gym.Env):
         if layout.walkway:
             low = np.concatenate([low, [0.0] * WALKWAY_ENTRIES])
             high = np.concatenate([high, [1.0] * WALKWAY_ENTRIES])
+        if layout.conflict:
+            low = np.concatenate([low, [0.0] * CONFLICT_ENTRIES])
+            high = np.concatenate([high, [1.0] * CONFLICT_ENTRIES])
         self.observation_space = gym.spaces.Box(
             low.astype(np.float32), high.astype(np.float32), dtype=np.float32
         )
@@ -380,16 +385,21 @@ class FarmNavEnv(gym.Env):
         if self._sectors is None:
             self._sectors = self.sectors(self._scan)
         sectors = self._sectors
-        people = self._people_slots(pose) if self.layout.people_k else None
-        ww = None
-        if self.layout.walkway:
+        lay = self.layout
+        seen = self._people_seen() if lay.people_k or lay.conflict else None
+        people = people_slots(lay, pose, *seen) if lay.people_k else None
+        ww = cf = None
+        if lay.walkway:
             tr, planner = self._tracker, self._planner(self.field)
             ww = walkway_entries(
-                self.layout, tr.path, tr.carrot_index, (pose.x, pose.y), planner.in_walkway
+                lay, tr.path, tr.carrot_index, (pose.x, pose.y), planner.in_walkway
             )
-        self._sensor_hist.append((sectors, dist, ang, people, ww))
-        s_obs, d_obs, a_obs, p_obs, w_obs = self._sensor_hist[0]  # latency: the oldest reading
-        obs = build_observation(self.layout, s_obs, d_obs, a_obs, self._prev_action, p_obs, w_obs)
+        if lay.conflict:
+            tr = self._tracker
+            cf = conflict_entries(lay, tr.path, tr.carrot_index, (pose.x, pose.y), *seen)
+        self._sensor_hist.append((sectors, dist, ang, people, ww, cf))
+        s_obs, d_obs, a_obs, p_obs, w_obs, c_obs = self._sensor_hist[0]  # latency: the oldest
+        obs = build_observation(lay, s_obs, d_obs, a_obs, self._prev_action, p_obs, w_obs, c_obs)
         gd = math.hypot(task.goal[0] - pose.x, task.goal[1] - pose.y)
         info.update(
             outcome=outcome,
@@ -415,16 +425,17 @@ class FarmNavEnv(gym.Env):
         )
         return obs, info
 
-    def _people_slots(self, pose: Pose2D) -> np.ndarray:
-        """People slots as the onboard tracker would fill them: true walkers plus noise."""
+    def _people_seen(self) -> tuple[np.ndarray, np.ndarray]:
+        """People as the onboard tracker would report them: true walkers plus noise, some
+        missed; positions [m] and velocities [m/s], (n, 2) each, field frame."""
         w, rng = self.world, self._obs_rng
         if not len(w.walkers):
-            return people_slots(self.layout, pose, np.zeros((0, 2)), np.zeros((0, 2)))
+            return np.zeros((0, 2)), np.zeros((0, 2))
         pos, vel = w.people_positions(), w.people_velocities()
         seen = rng.random(len(pos)) >= PEOPLE_MISS_P
         pos = pos + rng.normal(0.0, PEOPLE_POS_SIGMA_M, pos.shape)
         vel = vel + rng.normal(0.0, PEOPLE_VEL_SIGMA_MPS, vel.shape)
-        return people_slots(self.layout, pose, pos[seen], vel[seen])
+        return pos[seen], vel[seen]
 
     def sectors(self, scan: Scan) -> np.ndarray:
         """Sector minima [m] of ``scan`` exactly as the onboard runtime computes them."""

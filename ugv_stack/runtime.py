@@ -63,6 +63,7 @@ from ugv_stack.policy.observation import (
     DEFAULT_LAYOUT,
     ObservationLayout,
     build_observation,
+    conflict_entries,
     goal_in_robot_frame,
     people_slots,
     twist_to_action,
@@ -583,18 +584,19 @@ class Runtime:
             )
             subgoal = (float(carrot[0]), float(carrot[1]))
             gd, ga = goal_in_robot_frame(pose, subgoal)
-            people = None
-            if self.layout.people_k:
+            lay = self.layout
+            people = ww = cf = None
+            if lay.people_k or lay.conflict:
                 pos = np.array([t.position for t in tracks]).reshape(-1, 2)
                 vel = np.array([t.velocity for t in tracks]).reshape(-1, 2)
-                people = people_slots(self.layout, pose, pos, vel)
-            ww = None
-            if self.layout.walkway:
-                ww = walkway_entries(
-                    self.layout, g.path, g.progress, (pose.x, pose.y), self._in_walkway
-                )
+                if lay.people_k:
+                    people = people_slots(lay, pose, pos, vel)
+                if lay.conflict:
+                    cf = conflict_entries(lay, g.path, g.progress, (pose.x, pose.y), pos, vel)
+            if lay.walkway:
+                ww = walkway_entries(lay, g.path, g.progress, (pose.x, pose.y), self._in_walkway)
             obs = build_observation(
-                self.layout, self.sectors.minima, gd, ga, self.prev_action, people, ww
+                lay, self.sectors.minima, gd, ga, self.prev_action, people, ww, cf
             )
             stages["observe_us"] = (self.clock() - t) * 1e6
             t = self.clock()

@@ -46,6 +46,13 @@ def register(sub: argparse._SubParsersAction) -> None:
         "path length to the next walkway boundary); with --init, the new inputs start at zero",
     )
     p.add_argument(
+        "--conflict",
+        action="store_true",
+        help="conflict entries in the observation (layout version 4: predicted clearance to the "
+        "people when driving the path and when standing); with --init, the new inputs start at "
+        "zero",
+    )
+    p.add_argument(
         "--people",
         type=int,
         default=0,

@@ -7,6 +7,7 @@ cannot produce. No torch here: the onboard runtime reads cards too.
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 from pathlib import Path
 
 from ugv_stack.errors import ModelError
@@ -49,7 +50,8 @@ MAX_PEOPLE_SLOTS = 8
 
 def runtime_layout(card_lay: ObservationLayout, where: str = "model card") -> ObservationLayout:
     """The layout the onboard runtime produces for a card: the default sectors and scaling,
-    with the card's number of people slots (0 to ``MAX_PEOPLE_SLOTS``) and walkway entries."""
+    with the card's number of people slots (0 to ``MAX_PEOPLE_SLOTS``), walkway entries and
+    conflict entries (their horizon and normalisation as the card has them)."""
     k = card_lay.people_k
     if isinstance(k, bool) or not isinstance(k, int) or not 0 <= k <= MAX_PEOPLE_SLOTS:
         raise ModelError(
@@ -59,7 +61,21 @@ def runtime_layout(card_lay: ObservationLayout, where: str = "model card") -> Ob
     ww = card_lay.walkway
     if not isinstance(ww, bool):
         raise ModelError(f"{where}: observation layout: walkway must be true or false, got {ww!r}")
-    return DEFAULT_LAYOUT.with_people(k).with_walkway(ww)
+    lay = DEFAULT_LAYOUT.with_people(k).with_walkway(ww)
+    cf = card_lay.conflict
+    if not isinstance(cf, bool):
+        raise ModelError(f"{where}: observation layout: conflict must be true or false, got {cf!r}")
+    if not cf:
+        return lay
+    for name in ("conflict_horizon_s", "conflict_norm_m"):
+        v = getattr(card_lay, name)
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not 0.0 < v <= 30.0:
+            raise ModelError(f"{where}: observation layout: {name} must be in (0, 30], got {v!r}")
+    return replace(
+        lay.with_conflict(True),
+        conflict_horizon_s=float(card_lay.conflict_horizon_s),
+        conflict_norm_m=float(card_lay.conflict_norm_m),
+    )
 
 
 def check_layout(card: dict, expected: ObservationLayout, where: str = "model card") -> None:

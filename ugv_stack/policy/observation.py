@@ -16,6 +16,9 @@ then, with ``walkway``  {0,1}  the robot's centre is in a people's walkway (from
 (2 entries)           [0,1]  path length [m] to where the global path next enters (from
                              outside) or leaves (from inside) a walkway / ``walkway_range_m``
                              (1: not within that range)
+then, with ``conflict`` [0,1]  predicted clearance [m] between the robot and the people if it
+(2 entries)                  drives its global path at ``v_max``, and if it stands, over
+                             ``conflict_horizon_s``, / ``conflict_norm_m`` (1: none closer)
 ====================  =====  ==================================================
 
 People slots (layout version 2, ``people_k`` > 0) hold the nearest tracked people within
@@ -28,6 +31,15 @@ Walkway entries (layout version 3, ``walkway``) say where people's mapped routes
 ahead. Every person contact of the raw static-stage policy in 120 held-out v2 episodes happened
 inside a walkway with the robot at full speed: a walker appears in the 3.5 m scan about 3 s
 before it arrives, less than the robot needs to cross, so waiting at the edge needs the map.
+
+Conflict entries (layout version 4, ``conflict``) answer, from the same people estimates, the
+question every person contact of the raw policy left open: is it safe to go on, and is it safe
+to stand? Each is the smallest predicted distance, centre to centre less the two radii, between
+the robot (driving its global path ahead at ``v_max``, or standing) and any person walking on at
+their velocity, over ``conflict_horizon_s``. All of them came from the side with the robot at
+full speed (the sixteenth session's look at 200 held-out episodes: 15 contacts, 56-127 degrees
+off the heading): a threshold on the first entry is a decision the network can learn, where the
+people slots leave it the kinematics to learn as well.
 
 The goal is the local sub-goal handed to the policy (a point on the global path, or the spray
 point when it is closer). Action ``a`` in [-1, 1]^2 maps to v = (a0 + 1) / 2 * V_MAX [m/s] and
@@ -48,6 +60,8 @@ V_MAX = 0.22  # [m/s] TurtleBot3 Burger
 W_MAX = 2.0  # [rad/s] policy limit (the robot allows 2.84)
 PERSON_SLOT = 5  # entries per people slot: present, x, y, vx, vy
 WALKWAY_ENTRIES = 2  # inside a walkway, path length to the next walkway boundary
+CONFLICT_ENTRIES = 2  # predicted clearance to people: driving the path, standing
+CONFLICT_RADIUS_M = 0.355  # person (0.25 m) + robot footprint (0.105 m) [m]
 
 
 @dataclass(frozen=True)
@@ -68,11 +82,13 @@ class ObservationLayout:
     people_v_norm: float = 1.5  # velocity normalisation [m/s]
     walkway: bool = False  # walkway entries (version 3)
     walkway_range_m: float = 3.5  # path length covered by the walkway entry [m]
+    conflict: bool = False  # conflict entries (version 4)
+    conflict_horizon_s: float = 4.0  # prediction horizon of the conflict entries [s]
+    conflict_norm_m: float = 1.0  # clearance normalisation [m]
 
     @property
     def size(self) -> int:
-        n = self.n_sectors + 2 + (2 if self.prev_action else 0) + PERSON_SLOT * self.people_k
-        return n + (WALKWAY_ENTRIES if self.walkway else 0)
+        return self.conflict_offset + (CONFLICT_ENTRIES if self.conflict else 0)
 
     @property
     def people_offset(self) -> int:
@@ -84,13 +100,26 @@ class ObservationLayout:
         """Index of the first walkway entry."""
         return self.people_offset + PERSON_SLOT * self.people_k
 
+    @property
+    def conflict_offset(self) -> int:
+        """Index of the first conflict entry."""
+        return self.walkway_offset + (WALKWAY_ENTRIES if self.walkway else 0)
+
     def with_people(self, k: int) -> ObservationLayout:
         """This layout with ``k`` people slots (version 2 when ``k`` > 0)."""
-        return replace(self, people_k=int(k), version=_version(int(k), self.walkway))
+        return replace(self, people_k=int(k), version=_version(int(k), self.walkway, self.conflict))
 
     def with_walkway(self, on: bool = True) -> ObservationLayout:
         """This layout with (or without) the walkway entries (version 3 with them)."""
-        return replace(self, walkway=bool(on), version=_version(self.people_k, bool(on)))
+        return replace(
+            self, walkway=bool(on), version=_version(self.people_k, bool(on), self.conflict)
+        )
+
+    def with_conflict(self, on: bool = True) -> ObservationLayout:
+        """This layout with (or without) the conflict entries (version 4 with them)."""
+        return replace(
+            self, conflict=bool(on), version=_version(self.people_k, self.walkway, bool(on))
+        )
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -104,8 +133,8 @@ class ObservationLayout:
         return cls(**d)
 
 
-def _version(people_k: int, walkway: bool) -> int:
-    return 3 if walkway else (2 if people_k > 0 else 1)
+def _version(people_k: int, walkway: bool, conflict: bool = False) -> int:
+    return 4 if conflict else 3 if walkway else (2 if people_k > 0 else 1)
 
 
 DEFAULT_LAYOUT = ObservationLayout()
@@ -127,12 +156,14 @@ def build_observation(
     prev_action: np.ndarray | tuple[float, float] = (0.0, 0.0),
     people: np.ndarray | None = None,
     walkway: np.ndarray | tuple[float, float] | None = None,
+    conflict: np.ndarray | tuple[float, float] | None = None,
 ) -> np.ndarray:
     """Assemble the float32 observation (see the module table).
 
     ``people`` is the output of :func:`people_slots` (ignored, and zeros used, when the layout
     has no people slots or it is None); ``walkway`` that of :func:`walkway_entries` (ignored
-    without ``layout.walkway``; None there means "outside, none ahead").
+    without ``layout.walkway``; None there means "outside, none ahead"); ``conflict`` that of
+    :func:`conflict_entries` (ignored without ``layout.conflict``; None means "nobody near").
     """
     s = np.asarray(sector_minima, dtype=np.float64)
     if s.shape != (layout.n_sectors,):
@@ -154,7 +185,51 @@ def build_observation(
         if ww.shape != (WALKWAY_ENTRIES,):
             raise ValueError(f"expected {WALKWAY_ENTRIES} walkway entries, got shape {ww.shape}")
         parts.append(np.minimum(np.maximum(np.nan_to_num(ww, nan=1.0), 0.0), 1.0))
+    if layout.conflict:
+        c = np.ones(CONFLICT_ENTRIES) if conflict is None else np.asarray(conflict, np.float64)
+        if c.shape != (CONFLICT_ENTRIES,):
+            raise ValueError(f"expected {CONFLICT_ENTRIES} conflict entries, got shape {c.shape}")
+        parts.append(np.minimum(np.maximum(np.nan_to_num(c, nan=0.0), 0.0), 1.0))
     return np.concatenate(parts).astype(np.float32)
+
+
+CONFLICT_DT_S = 0.2  # time step of the conflict prediction [s]
+
+
+def conflict_entries(
+    layout: ObservationLayout,
+    path: np.ndarray,
+    index: int,
+    xy: tuple[float, float],
+    positions: np.ndarray,
+    velocities: np.ndarray,
+) -> np.ndarray:
+    """The two conflict entries for a robot at ``xy`` [m] whose progress on the global ``path``
+    ((n, 2) [m]) is vertex ``index``, among people at ``positions`` [m] walking at
+    ``velocities`` [m/s] (both (n, 2), the path's frame; people farther than
+    ``people_range_m`` are not seen): the smallest predicted clearance [m] (centre distance less
+    CONFLICT_RADIUS_M) over ``conflict_horizon_s`` when driving ``xy`` -> ``path[index:]`` at
+    ``v_max``, then when standing at ``xy``; each / ``conflict_norm_m``, clipped to [0, 1]."""
+    pos = np.asarray(positions, dtype=np.float64).reshape(-1, 2)
+    vel = np.asarray(velocities, dtype=np.float64).reshape(-1, 2)
+    x0, y0 = float(xy[0]), float(xy[1])
+    d0 = np.hypot(pos[:, 0] - x0, pos[:, 1] - y0)
+    ok = np.isfinite(d0) & np.isfinite(vel).all(axis=1) & (d0 <= layout.people_range_m)
+    if not ok.any():
+        return np.ones(CONFLICT_ENTRIES)
+    pos, vel = pos[ok], vel[ok]
+    t = CONFLICT_DT_S * np.arange(int(round(layout.conflict_horizon_s / CONFLICT_DT_S)) + 1)
+    px = pos[None, :, 0] + t[:, None] * vel[None, :, 0]  # (T, n)
+    py = pos[None, :, 1] + t[:, None] * vel[None, :, 1]
+    # The robot on its path: the polyline xy -> path[index:], at v_max from t = 0.
+    pts = np.vstack([[x0, y0], np.asarray(path, np.float64).reshape(-1, 2)[max(int(index), 0) :]])
+    s = np.concatenate([[0.0], np.cumsum(np.hypot(np.diff(pts[:, 0]), np.diff(pts[:, 1])))])
+    st = np.minimum(layout.v_max * t, s[-1])
+    rx, ry = np.interp(st, s, pts[:, 0]), np.interp(st, s, pts[:, 1])
+    go = np.hypot(px - rx[:, None], py - ry[:, None]).min()
+    stand = np.hypot(px - x0, py - y0).min()
+    out = (np.array([go, stand]) - CONFLICT_RADIUS_M) / layout.conflict_norm_m
+    return np.minimum(np.maximum(out, 0.0), 1.0)
 
 
 def walkway_entries(

@@ -61,6 +61,7 @@ class TrainSpec:
     max_path_m: float | None = None
     people: int = 0  # people slots in the observation (0 = the paper's layout)
     walkway: bool = False  # walkway entries in the observation (layout version 3)
+    conflict: bool = False  # conflict entries in the observation (layout version 4)
     encounters: float = 0.0  # share of episodes in which a person walks into the parked robot
     encounter_route: bool = False  # ... into the robot driving its route, instead
     save_buffer: bool = False
@@ -83,9 +84,10 @@ WARMUPS = ("random", "heuristic")
 
 
 def spec_layout(spec: TrainSpec) -> ObservationLayout:
-    """The observation layout a run trains on: the default, with ``spec.people`` slots and
-    the walkway entries if ``spec.walkway``."""
-    return DEFAULT_LAYOUT.with_people(spec.people).with_walkway(spec.walkway)
+    """The observation layout a run trains on: the default, with ``spec.people`` slots, the
+    walkway entries if ``spec.walkway`` and the conflict entries if ``spec.conflict``."""
+    lay = DEFAULT_LAYOUT.with_people(spec.people).with_walkway(spec.walkway)
+    return lay.with_conflict(True) if spec.conflict else lay
 
 
 def farm_env_kwargs(spec: TrainSpec) -> dict:
@@ -97,7 +99,7 @@ def farm_env_kwargs(spec: TrainSpec) -> dict:
         kw["field_seeds"] = TRAIN_FIELD_SEEDS
     if spec.max_path_m:
         kw["max_path_m"] = spec.max_path_m
-    if spec.people or spec.walkway:
+    if spec.people or spec.walkway or spec.conflict:
         kw["layout"] = spec_layout(spec)
     if spec.encounters:
         kw["encounter_prob"] = spec.encounters
@@ -233,6 +235,7 @@ class Trainer:
             spec.overrides = old.overrides or spec.overrides
             spec.people = old.people
             spec.walkway = old.walkway
+            spec.conflict = old.conflict
             spec.encounters = old.encounters
             spec.encounter_route = old.encounter_route
             spec.env_kwargs = dict(old.env_kwargs or {})  # e.g. --shield: as it was
@@ -297,7 +300,8 @@ class Trainer:
             state = ck["agent"]
             # A smaller layout that this one extends at its end (people slots, walkway entries):
             # the new inputs start at zero weight.
-            prefixes = {self.layout.people_offset, self.layout.walkway_offset}
+            lay = self.layout
+            prefixes = {lay.people_offset, lay.walkway_offset, lay.conflict_offset}
             if n_old < n_obs and n_old in prefixes:
                 state = widen_observation(state, n_old, n_obs)
             try:
@@ -575,6 +579,7 @@ def spec_from_args(a) -> TrainSpec:
         max_path_m=a.max_path_m,
         people=a.people,
         walkway=a.walkway,
+        conflict=a.conflict,
         encounters=a.encounters,
         encounter_route=a.encounter_route,
         save_buffer=a.save_buffer,
