@@ -121,6 +121,14 @@ def test_encounters_without_people_are_one_line(tmp_path, capsys):
     one_line_error(capsys, "--encounter-route", "--encounters")
 
 
+def test_conflict_settings_need_conflict_and_the_trackers_range(tmp_path, capsys):
+    base = ["train", "--mode", "dynamic", "--steps", "9", "--out", str(tmp_path / "r")]
+    assert main([*base, "--conflict-range-m", "6"]) == 2
+    one_line_error(capsys, "--conflict-range-m", "give --conflict")
+    assert main([*base, "--conflict", "--conflict-range-m", "9"]) == 2
+    one_line_error(capsys, "--conflict-range-m", "at most 8 m", "got 9")
+
+
 def test_resume_conflicts_are_named(tmp_path, capsys):
     ck = "runs/nope.pt"
     assert main(["train", "--resume", ck, "--init", ck, "--out", str(tmp_path)]) == 2

@@ -47,6 +47,21 @@ def test_runtime_layout_takes_the_cards_conflict_settings_and_checks_them():
         runtime_layout(ObservationLayout(**{**LAY4.to_dict(), "conflict": 1}))
     with pytest.raises(ModelError, match=r"conflict_norm_m must be in \(0, 30\]"):
         runtime_layout(ObservationLayout(**{**LAY4.to_dict(), "conflict_norm_m": 0.0}))
+    # People seen farther (an LDS-02 reaches 8 m): up to the tracker's range, not beyond.
+    far = ObservationLayout(**{**LAY4.to_dict(), "people_range_m": 8.0})
+    assert runtime_layout(far).people_range_m == 8.0
+    with pytest.raises(ModelError, match=r"people_range_m must be in \(0, 8\]"):
+        runtime_layout(ObservationLayout(**{**LAY4.to_dict(), "people_range_m": 9.0}))
+
+
+def test_people_range_and_horizon_set_what_the_conflict_entries_see():
+    far = ObservationLayout(**{**LAY4.to_dict(), "people_range_m": 8.0, "conflict_horizon_s": 8.0})
+    # Walking north at 1 m/s towards the path at x = 1.5: it crosses at t = 5 s, when the robot
+    # driving at 0.22 m/s is at 1.1 m; beyond a 4 s horizon and a 3.5 m range it is not seen.
+    person = ([[1.5, -5.0]], [[0.0, 1.0]])
+    np.testing.assert_array_equal(conflict_entries(LAY4, PATH, 0, (0.0, 0.0), *person), 1.0)
+    go, stand = conflict_entries(far, PATH, 0, (0.0, 0.0), *person)
+    assert go == pytest.approx(0.4 - CONFLICT_RADIUS_M, abs=0.05) and stand == 1.0
 
 
 def test_a_person_crossing_ahead_conflicts_with_driving_not_with_standing():

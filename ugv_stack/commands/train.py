@@ -53,6 +53,21 @@ def register(sub: argparse._SubParsersAction) -> None:
         "zero",
     )
     p.add_argument(
+        "--conflict-range-m",
+        type=positive,
+        default=None,
+        metavar="M",
+        help="with --conflict: people are seen this far [m] (default 3.5, an LDS-01's range; up "
+        "to 8, an LDS-02's; it also sets the people slots' range)",
+    )
+    p.add_argument(
+        "--conflict-horizon-s",
+        type=positive,
+        default=None,
+        metavar="S",
+        help="with --conflict: prediction horizon of the conflict entries [s] (default 4)",
+    )
+    p.add_argument(
         "--people",
         type=int,
         default=0,

@@ -11,6 +11,7 @@ from dataclasses import replace
 from pathlib import Path
 
 from ugv_stack.errors import ModelError
+from ugv_stack.perception.tracker import MAX_RANGE_M as TRACKER_MAX_RANGE_M
 from ugv_stack.policy.observation import DEFAULT_LAYOUT, ObservationLayout
 
 CARD_SCHEMA = 1
@@ -51,7 +52,7 @@ MAX_PEOPLE_SLOTS = 8
 def runtime_layout(card_lay: ObservationLayout, where: str = "model card") -> ObservationLayout:
     """The layout the onboard runtime produces for a card: the default sectors and scaling,
     with the card's number of people slots (0 to ``MAX_PEOPLE_SLOTS``), walkway entries and
-    conflict entries (their horizon and normalisation as the card has them)."""
+    conflict entries (their horizon, normalisation and people range as the card has them)."""
     k = card_lay.people_k
     if isinstance(k, bool) or not isinstance(k, int) or not 0 <= k <= MAX_PEOPLE_SLOTS:
         raise ModelError(
@@ -67,15 +68,18 @@ def runtime_layout(card_lay: ObservationLayout, where: str = "model card") -> Ob
         raise ModelError(f"{where}: observation layout: conflict must be true or false, got {cf!r}")
     if not cf:
         return lay
-    for name in ("conflict_horizon_s", "conflict_norm_m"):
+    limits = {
+        "conflict_horizon_s": 30.0,
+        "conflict_norm_m": 30.0,
+        "people_range_m": TRACKER_MAX_RANGE_M,  # the tracker clusters returns up to this
+    }
+    for name, hi in limits.items():
         v = getattr(card_lay, name)
-        if isinstance(v, bool) or not isinstance(v, (int, float)) or not 0.0 < v <= 30.0:
-            raise ModelError(f"{where}: observation layout: {name} must be in (0, 30], got {v!r}")
-    return replace(
-        lay.with_conflict(True),
-        conflict_horizon_s=float(card_lay.conflict_horizon_s),
-        conflict_norm_m=float(card_lay.conflict_norm_m),
-    )
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not 0.0 < v <= hi:
+            raise ModelError(
+                f"{where}: observation layout: {name} must be in (0, {hi:g}], got {v!r}"
+            )
+    return replace(lay.with_conflict(True), **{k: float(getattr(card_lay, k)) for k in limits})
 
 
 def check_layout(card: dict, expected: ObservationLayout, where: str = "model card") -> None:

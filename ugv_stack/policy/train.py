@@ -20,7 +20,7 @@ import sys
 import time
 from collections import deque
 from collections.abc import Callable, Sequence
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from dataclasses import field as dc_field
 from pathlib import Path
 from typing import Any
@@ -29,6 +29,7 @@ import numpy as np
 import torch
 
 from ugv_stack.errors import UserError
+from ugv_stack.perception.tracker import MAX_RANGE_M as TRACKER_MAX_RANGE_M
 from ugv_stack.policy.buffer import ReplayBuffer
 from ugv_stack.policy.ddpg import DDPG, DDPGConfig
 from ugv_stack.policy.nets import widen_observation
@@ -62,6 +63,8 @@ class TrainSpec:
     people: int = 0  # people slots in the observation (0 = the paper's layout)
     walkway: bool = False  # walkway entries in the observation (layout version 3)
     conflict: bool = False  # conflict entries in the observation (layout version 4)
+    conflict_range_m: float | None = None  # people seen this far for them (None: the layout's)
+    conflict_horizon_s: float | None = None  # their prediction horizon (None: the layout's)
     encounters: float = 0.0  # share of episodes in which a person walks into the parked robot
     encounter_route: bool = False  # ... into the robot driving its route, instead
     save_buffer: bool = False
@@ -87,7 +90,14 @@ def spec_layout(spec: TrainSpec) -> ObservationLayout:
     """The observation layout a run trains on: the default, with ``spec.people`` slots, the
     walkway entries if ``spec.walkway`` and the conflict entries if ``spec.conflict``."""
     lay = DEFAULT_LAYOUT.with_people(spec.people).with_walkway(spec.walkway)
-    return lay.with_conflict(True) if spec.conflict else lay
+    if not spec.conflict:
+        return lay
+    lay = lay.with_conflict(True)
+    if spec.conflict_range_m is not None:
+        lay = replace(lay, people_range_m=float(spec.conflict_range_m))
+    if spec.conflict_horizon_s is not None:
+        lay = replace(lay, conflict_horizon_s=float(spec.conflict_horizon_s))
+    return lay
 
 
 def farm_env_kwargs(spec: TrainSpec) -> dict:
@@ -236,6 +246,8 @@ class Trainer:
             spec.people = old.people
             spec.walkway = old.walkway
             spec.conflict = old.conflict
+            spec.conflict_range_m = old.conflict_range_m
+            spec.conflict_horizon_s = old.conflict_horizon_s
             spec.encounters = old.encounters
             spec.encounter_route = old.encounter_route
             spec.env_kwargs = dict(old.env_kwargs or {})  # e.g. --shield: as it was
@@ -544,6 +556,15 @@ def spec_from_args(a) -> TrainSpec:
         raise UserError("--encounters: encounters need people; give --mode dynamic")
     if a.encounter_route and not a.encounters:
         raise UserError("--encounter-route: places the encounters of --encounters P; give P > 0")
+    if (a.conflict_range_m or a.conflict_horizon_s) and not a.conflict:
+        raise UserError(
+            "--conflict-range-m / --conflict-horizon-s: set the conflict entries; give --conflict"
+        )
+    if a.conflict_range_m and a.conflict_range_m > TRACKER_MAX_RANGE_M:
+        raise UserError(
+            f"--conflict-range-m: at most {TRACKER_MAX_RANGE_M:g} m (the people tracker's range), "
+            f"got {a.conflict_range_m:g}"
+        )
     if a.resume and a.init:
         raise UserError(
             "--resume continues a run (its weights, optimiser and settings); --init starts a "
@@ -580,6 +601,8 @@ def spec_from_args(a) -> TrainSpec:
         people=a.people,
         walkway=a.walkway,
         conflict=a.conflict,
+        conflict_range_m=a.conflict_range_m,
+        conflict_horizon_s=a.conflict_horizon_s,
         encounters=a.encounters,
         encounter_route=a.encounter_route,
         save_buffer=a.save_buffer,
