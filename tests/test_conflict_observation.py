@@ -182,3 +182,18 @@ def test_runtime_fills_the_conflict_entries_from_its_tracks_and_plan():
     assert len(got) > 50
     np.testing.assert_allclose(got, want, atol=1e-6)
     assert got.min() < 1.0  # the person was tracked and came near the path
+
+
+def test_runtime_refuses_a_model_that_sees_people_farther_than_its_scan():
+    from dataclasses import replace
+
+    from ugv_stack.runtime import Runtime, RuntimeConfig
+
+    class Far(HeadingPolicy):
+        layout = ObservationLayout(**{**LAY4.to_dict(), "people_range_m": 8.0})
+
+    fm = field_from_dict({"name": "open", "size": [6.0, 4.0]})
+    with pytest.raises(ModelError, match="sees people to 8 m; this runtime's scan reaches 3.5 m"):
+        Runtime(Far(Far.layout), fm, RuntimeConfig())
+    rt = Runtime(Far(Far.layout), fm, replace(RuntimeConfig(), scan_max_range_m=8.0))
+    assert rt.layout.people_range_m == 8.0

@@ -39,6 +39,7 @@ from typing import Protocol
 
 import numpy as np
 
+from ugv_stack.errors import ModelError
 from ugv_stack.field import FieldMap
 from ugv_stack.global_planner import GlobalPlanner, PlanConfig
 from ugv_stack.messages import Goal, GoalStatus, Imu, Odometry, Pose2D, Scan, Twist
@@ -189,6 +190,13 @@ class Runtime:
     ) -> None:
         self.policy = policy
         self.layout: ObservationLayout = getattr(policy, "layout", DEFAULT_LAYOUT)
+        lay = self.layout
+        if (lay.people_k or lay.conflict) and lay.people_range_m > config.scan_max_range_m + 1e-9:
+            raise ModelError(
+                f"the model sees people to {lay.people_range_m:g} m; this runtime's scan reaches "
+                f"{config.scan_max_range_m:g} m (RuntimeConfig.scan_max_range_m: raise it for a "
+                "LiDAR that reaches farther, e.g. 8 m for an LDS-02)"
+            )
         self.field = field_map
         self.cfg = config
         self.supervisor = supervisor or SafetySupervisor(

@@ -36,10 +36,12 @@ Conflict entries (layout version 4, ``conflict``) answer, from the same people e
 question every person contact of the raw policy left open: is it safe to go on, and is it safe
 to stand? Each is the smallest predicted distance, centre to centre less the two radii, between
 the robot (driving its global path ahead at ``v_max``, or standing) and any person walking on at
-their velocity, over ``conflict_horizon_s``. All of them came from the side with the robot at
-full speed (the sixteenth session's look at 200 held-out episodes: 15 contacts, 56-127 degrees
-off the heading): a threshold on the first entry is a decision the network can learn, where the
-people slots leave it the kinematics to learn as well.
+their velocity, over ``conflict_horizon_s``. The raw policy's contacts come with the robot
+driving into a person's way (the sixteenth session's look at 200 held-out episodes: 15 contacts,
+all while driving, 13 at full speed, the person 56-127 degrees off the heading): a threshold on
+the first entry is a decision a network can learn, where the people slots leave it the
+kinematics to learn as well. (In that session's two 30-35 minute runs it did not learn it:
+BENCHMARKS.md, Training.)
 
 The goal is the local sub-goal handed to the policy (a point on the global path, or the spray
 point when it is closer). Action ``a`` in [-1, 1]^2 maps to v = (a0 + 1) / 2 * V_MAX [m/s] and
