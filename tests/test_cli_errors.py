@@ -127,6 +127,8 @@ def test_conflict_settings_need_conflict_and_the_trackers_range(tmp_path, capsys
     one_line_error(capsys, "--conflict-range-m", "give --conflict")
     assert main([*base, "--conflict", "--conflict-range-m", "9"]) == 2
     one_line_error(capsys, "--conflict-range-m", "at most 8 m", "got 9")
+    assert main([*base, "--conflict", "--conflict-horizon-s", "40"]) == 2
+    one_line_error(capsys, "--conflict-horizon-s", "at most 30 s", "got 40")
 
 
 def test_resume_conflicts_are_named(tmp_path, capsys):

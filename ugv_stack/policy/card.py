@@ -47,6 +47,12 @@ def card_layout(card: dict, where: str = "model card") -> ObservationLayout:
 
 
 MAX_PEOPLE_SLOTS = 8
+# Upper bounds of a conflict layout's settings that the runtime accepts (all must be > 0).
+CONFLICT_LIMITS = {
+    "conflict_horizon_s": 30.0,  # [s]
+    "conflict_norm_m": 30.0,  # [m]
+    "people_range_m": TRACKER_MAX_RANGE_M,  # [m] the tracker clusters returns up to this
+}
 
 
 def runtime_layout(card_lay: ObservationLayout, where: str = "model card") -> ObservationLayout:
@@ -68,18 +74,14 @@ def runtime_layout(card_lay: ObservationLayout, where: str = "model card") -> Ob
         raise ModelError(f"{where}: observation layout: conflict must be true or false, got {cf!r}")
     if not cf:
         return lay
-    limits = {
-        "conflict_horizon_s": 30.0,
-        "conflict_norm_m": 30.0,
-        "people_range_m": TRACKER_MAX_RANGE_M,  # the tracker clusters returns up to this
-    }
-    for name, hi in limits.items():
+    for name, hi in CONFLICT_LIMITS.items():
         v = getattr(card_lay, name)
         if isinstance(v, bool) or not isinstance(v, (int, float)) or not 0.0 < v <= hi:
             raise ModelError(
                 f"{where}: observation layout: {name} must be in (0, {hi:g}], got {v!r}"
             )
-    return replace(lay.with_conflict(True), **{k: float(getattr(card_lay, k)) for k in limits})
+    conf = {k: float(getattr(card_lay, k)) for k in CONFLICT_LIMITS}
+    return replace(lay.with_conflict(True), **conf)
 
 
 def check_layout(card: dict, expected: ObservationLayout, where: str = "model card") -> None:

@@ -29,8 +29,8 @@ import numpy as np
 import torch
 
 from ugv_stack.errors import UserError
-from ugv_stack.perception.tracker import MAX_RANGE_M as TRACKER_MAX_RANGE_M
 from ugv_stack.policy.buffer import ReplayBuffer
+from ugv_stack.policy.card import CONFLICT_LIMITS
 from ugv_stack.policy.ddpg import DDPG, DDPGConfig
 from ugv_stack.policy.nets import widen_observation
 from ugv_stack.policy.noise import GaussianNoise, OrnsteinUhlenbeckNoise
@@ -560,11 +560,14 @@ def spec_from_args(a) -> TrainSpec:
         raise UserError(
             "--conflict-range-m / --conflict-horizon-s: set the conflict entries; give --conflict"
         )
-    if a.conflict_range_m and a.conflict_range_m > TRACKER_MAX_RANGE_M:
-        raise UserError(
-            f"--conflict-range-m: at most {TRACKER_MAX_RANGE_M:g} m (the people tracker's range), "
-            f"got {a.conflict_range_m:g}"
-        )
+    for flag, v, key, why in (  # the bounds the runtime will check the model's card against
+        ("--conflict-range-m", a.conflict_range_m, "people_range_m", "the people tracker's range"),
+        ("--conflict-horizon-s", a.conflict_horizon_s, "conflict_horizon_s", "what runtimes load"),
+    ):
+        hi = CONFLICT_LIMITS[key]
+        if v and v > hi:
+            unit = flag.rsplit("-", 1)[1]
+            raise UserError(f"{flag}: at most {hi:g} {unit} ({why}), got {v:g}")
     if a.resume and a.init:
         raise UserError(
             "--resume continues a run (its weights, optimiser and settings); --init starts a "
