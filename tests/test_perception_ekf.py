@@ -295,3 +295,37 @@ def test_zero_step_predict_is_identity_and_does_not_alias():
     assert np.array_equal(xp, x0) and np.array_equal(Pp, P0)
     assert ekf.update_imu(Imu(Header(ekf.stamp, "imu_link"), 0.31, 1e-4))  # same stamp: dt 0
     assert np.array_equal(x, x0) and np.array_equal(P, P0)  # the earlier posterior is intact
+
+
+@pytest.mark.parametrize("n", [1, 2, 3, 5, 6])
+def test_small_inv_matches_numpy_and_refuses_singular(n):
+    rng = np.random.default_rng(n)
+    A = rng.normal(size=(n, n))
+    S = A @ A.T + 0.1 * np.eye(n)
+    assert np.allclose(ekf_mod.small_inv(S), np.linalg.inv(S), rtol=1e-10, atol=1e-12)
+    for bad in (np.zeros((n, n)), np.full((n, n), np.nan)):
+        with pytest.raises(np.linalg.LinAlgError):
+            ekf_mod.small_inv(bad)
+
+
+@pytest.mark.parametrize("j,z", [(ekf_mod.W, 0.4), (ekf_mod.YAW, -3.1), (ekf_mod.X, 9.0)])
+def test_scalar_update_is_the_generic_update(j, z):
+    """The closed-form one-entry update (the IMU's path) against filterpy's generic one, for a
+    yaw measurement across the +-pi seam and for one the gate refuses (x 9 m off)."""
+    a, b = OdomEKF(), _GenericEKF()
+    msgs = [m for m in measurements(0.2, 0.5, 1.0, seed=3) if isinstance(m, Odometry)]
+    feed(a, msgs)
+    feed(b, msgs)
+    x, P, t0 = a._posterior()
+    x = x.copy()
+    x[ekf_mod.YAW] = 3.1  # near the seam: a measurement of -3.1 is 0.08 rad away
+    for dt in (0.0, 0.03):
+        ea = ekf_mod._Entry(t0 + dt, "test", np.array([z]), np.array([[1e-3]]), (j,))
+        eb = ekf_mod._Entry(t0 + dt, "test", np.array([z]), np.array([[1e-3]]), (j,))
+        ok_a, ok_b = a._apply(ea, x, P, t0), b._apply(eb, x, P, t0)
+        assert ok_a == ok_b == (j != ekf_mod.X)
+        assert a._last_was_gated == b._last_was_gated == (j == ekf_mod.X)
+        if ok_a:
+            assert np.allclose(ea.x, eb.x, rtol=0, atol=1e-12)
+            assert np.allclose(ea.P, eb.P, rtol=1e-9, atol=1e-15)
+            assert np.array_equal(ea.P, ea.P.T)  # symmetric bit for bit

@@ -16,13 +16,16 @@ residual is wrapped to (-pi, pi].
 
 Built on filterpy's ``KalmanFilter`` (the nonlinear mean enters as the control term, the
 Jacobian F propagates P): its ``ExtendedKalmanFilter.update`` calls ``scipy.linalg.inv``, which
-costs about 0.7 ms per 5x5 inverse with SciPy 1.17 here against 6 us for ``numpy.linalg.inv``;
-``KalmanFilter`` takes its inverse from its ``inv`` attribute, set to :func:`small_inv` (closed
-form for the 1x1 IMU and 2x2 twist innovations, ``numpy.linalg.inv`` above).
-Per message there is one filterpy ``predict`` (skipped when the step is zero, e.g. the IMU sample
-stamped with the odometry message just fused: F = I, Q = 0) and one ``update``, with F, Q, H and
-the control buffer preallocated and filled in place; the gate reuses the innovation ``y`` and
-``S^-1`` that the update computes (a gated update is discarded), so S is inverted once.
+costs about 0.7 ms per 5x5 inverse with SciPy 1.17 here; ``KalmanFilter`` takes its inverse from
+its ``inv`` attribute, set to :func:`small_inv` (closed form for 1x1 and 2x2 innovations,
+LAPACK's LU inverse called directly above: about 4 us for the odometry's 5x5 against 12-19 us
+for ``numpy.linalg.inv``). Per odometry message there is one filterpy ``predict`` and one
+``update``, with F, H and the control buffer preallocated; the gate reuses the innovation ``y``
+and ``S^-1`` that the update computes (a gated update is discarded), so S is inverted once. A
+one-entry measurement (the IMU's yaw rate) takes the scalar closed form of the same update
+(:meth:`OdomEKF._apply_scalar`, about half the cost), after a filterpy ``predict`` that is
+skipped when the step is zero (the IMU sample stamped with the odometry message just fused:
+F = I, Q = 0).
 
 Robustness, all counted in :class:`EkfCounters`:
 
@@ -48,6 +51,8 @@ from dataclasses import dataclass
 
 import numpy as np
 from filterpy.kalman import KalmanFilter
+from scipy.linalg.lapack import dgetrf as _getrf
+from scipy.linalg.lapack import dgetri as _getri
 
 from ugv_stack.messages import Imu, Odometry, Pose2D
 
@@ -89,7 +94,8 @@ class EstimatedState:
 
 def small_inv(S: np.ndarray) -> np.ndarray:
     """Inverse of an innovation covariance ``S``: closed form for 1x1 and 2x2 (a few times
-    faster than ``numpy.linalg.inv`` at this size), numpy above; LinAlgError when singular."""
+    faster than ``numpy.linalg.inv`` at this size), LAPACK's LU inverse above; LinAlgError when
+    singular or not finite."""
     n = S.shape[0]
     if n == 1:
         a = float(S[0, 0])
@@ -102,7 +108,14 @@ def small_inv(S: np.ndarray) -> np.ndarray:
         if det == 0.0 or not math.isfinite(det):
             raise np.linalg.LinAlgError("singular 2x2 innovation covariance")
         return np.array([[d / det, -b / det], [-c / det, a / det]])
-    return np.linalg.inv(S)
+    # LAPACK's LU inverse called directly: the same routines as numpy.linalg.inv, without its
+    # per-call machinery (about 4 us against 12-19 us for a 5x5 here).
+    lu, piv, info = _getrf(S)
+    if info == 0:
+        inv, info = _getri(lu, piv)
+    if info != 0 or not np.isfinite(inv).all():
+        raise np.linalg.LinAlgError(f"singular {n}x{n} innovation covariance")
+    return inv
 
 
 @dataclass
@@ -392,6 +405,8 @@ class OdomEKF:
         """
         self._last_was_gated = False
         xp, Pp = self._predicted(x, P, min(max(e.stamp - t0, 0.0), MAX_GAP_S))
+        if len(e.idx) == 1:
+            return self._apply_scalar(e, xp, Pp)
         # The residual is linear except for yaw: present z with its yaw unwrapped around the
         # prior so that filterpy's z - H x is the wrapped residual.
         z = xp[e.sel]
@@ -419,6 +434,38 @@ class OdomEKF:
         Pn = kf.P
         Pn = 0.5 * (Pn + Pn.T)
         # One check for NaN or inf anywhere (a sum of finite entries this size cannot overflow).
+        if not math.isfinite(float(xn.sum()) + float(Pn.sum())):
+            self.counters.invalid += 1
+            return False
+        xn[YAW] = _wrap(float(xn[YAW]))
+        e.x, e.P = xn, Pn
+        return True
+
+    def _apply_scalar(self, e: _Entry, xp: np.ndarray, Pp: np.ndarray) -> bool:
+        """The update for a one-entry measurement (the IMU's yaw rate) in closed form.
+
+        With ``H`` selecting state ``j`` and variance ``r``: ``s = P[j, j] + r``,
+        ``K = P[:, j] / s``, ``x' = x + K y``, ``P' = P - P[:, j] P[j, :] / s``; filterpy's
+        Joseph form reduces to exactly this for a scalar measurement, and its
+        ``update_sequential`` takes the same ``PHT / S`` gain. About half the cost of the
+        generic update at this size (numpy call overhead).
+        """
+        j = e.idx[0]
+        pj = Pp[:, j]
+        s = float(pj[j]) + float(e.R[0, 0])
+        y = float(e.z[0]) - float(xp[j])
+        if j == YAW:
+            y = _wrap(y)
+        if not (s > 0.0 and math.isfinite(s)):
+            self._last_was_gated = True  # a singular innovation: like the generic path's gate
+            return False
+        if not (y * y / s <= e.gate):
+            self._last_was_gated = True
+            return False
+        xn = xp + pj * (y / s)  # a new array, owned by this entry
+        Pn = Pp - np.outer(pj, pj) * (1.0 / s)
+        Pn += Pn.T  # symmetric as the generic path's (a predicted prior may be off in the
+        Pn *= 0.5  # last bits); numpy buffers the overlapping transpose
         if not math.isfinite(float(xn.sum()) + float(Pn.sum())):
             self.counters.invalid += 1
             return False
