@@ -273,3 +273,27 @@ def test_link_serve_refuses_a_telemetry_rate_that_would_flood_the_link(tmp_path,
     assert main([*argv, "--telemetry-hz", "1e9"]) == 2
     one_line_error(capsys, "--telemetry-hz", "at most 50 Hz")
     assert not (tmp_path / "q.db").exists()  # refused before anything was opened
+
+
+def test_a_model_that_sees_people_beyond_the_scan_range_names_the_flag(tmp_path, capsys):
+    """A model trained to see people to 8 m (an LDS-02) under the default 3.5 m scan range:
+    `run` and `bench sil` refuse it in one line that names --scan-range-m, before any work."""
+    from test_eval_policy import _onnx_model
+
+    from ugv_stack.policy.observation import DEFAULT_LAYOUT, ObservationLayout
+
+    lay = ObservationLayout(**{**DEFAULT_LAYOUT.with_conflict().to_dict(), "people_range_m": 8.0})
+    model = str(_onnx_model(tmp_path / "far.onnx", lay.size, lay))
+    key = tmp_path / "k.key"
+    assert main(["ground", "keygen", "--out", str(key)]) == 0
+    capsys.readouterr()
+    run = ["run", "--sim", "--db", str(tmp_path / "q.db"), "--key", str(key), "--model", model]
+    assert main(run) == 2
+    one_line_error(capsys, "--scan-range-m", "people to 8 m", "reaches 3.5 m")
+    assert not (tmp_path / "q.db").exists()  # refused before the goal queue was opened
+    sil = ["bench", "sil", "--model", model, "--episodes", "1", "--workers", "1"]
+    assert main([*sil, "--lidar", "lds02", "--scan-range-m", "6"]) == 2
+    one_line_error(capsys, "--scan-range-m", "people to 8 m", "reaches 6 m")
+    with pytest.raises(SystemExit):
+        main([*sil, "--scan-range-m", "0.1"])
+    one_line_error(capsys, "--scan-range-m", "from 0.5 to 30")

@@ -98,6 +98,17 @@ class Policy(Protocol):
     def __call__(self, obs: np.ndarray) -> tuple[float, float]: ...
 
 
+def scan_range_problem(layout: ObservationLayout, scan_max_range_m: float) -> str | None:
+    """Why a runtime whose scan reaches ``scan_max_range_m`` [m] cannot give ``layout`` its
+    people inputs (a model trained to see people farther away), or None when it can."""
+    if (layout.people_k or layout.conflict) and layout.people_range_m > scan_max_range_m + 1e-9:
+        return (
+            f"the model sees people to {layout.people_range_m:g} m; this runtime's scan reaches "
+            f"{scan_max_range_m:g} m"
+        )
+    return None
+
+
 @dataclass(frozen=True)
 class RuntimeConfig:
     """Loop parameters (SI units)."""
@@ -190,12 +201,11 @@ class Runtime:
     ) -> None:
         self.policy = policy
         self.layout: ObservationLayout = getattr(policy, "layout", DEFAULT_LAYOUT)
-        lay = self.layout
-        if (lay.people_k or lay.conflict) and lay.people_range_m > config.scan_max_range_m + 1e-9:
+        problem = scan_range_problem(self.layout, config.scan_max_range_m)
+        if problem:
             raise ModelError(
-                f"the model sees people to {lay.people_range_m:g} m; this runtime's scan reaches "
-                f"{config.scan_max_range_m:g} m (RuntimeConfig.scan_max_range_m: raise it for a "
-                "LiDAR that reaches farther, e.g. 8 m for an LDS-02)"
+                f"{problem} (RuntimeConfig.scan_max_range_m, --scan-range-m on the command "
+                "line: raise it for a LiDAR that reaches farther, e.g. 8 m for an LDS-02)"
             )
         self.field = field_map
         self.cfg = config

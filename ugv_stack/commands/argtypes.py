@@ -89,3 +89,27 @@ class OneLineParser(argparse.ArgumentParser):
 
     def error(self, message: str):  # noqa: D401 - argparse's signature
         self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
+def float_between(lo: float, hi: float) -> Callable[[str], float]:
+    """The type ``a number lo..hi`` (both included)."""
+
+    def check(text: str) -> float:
+        v = finite(text)
+        return _require(v, lo <= v <= hi, f"a number from {lo:g} to {hi:g}", text)
+
+    check.__name__ = f"float_{lo:g}_{hi:g}"
+    return check
+
+
+def add_scan_range_arg(p: argparse.ArgumentParser) -> None:
+    """``--scan-range-m M``: how far the runtime uses the LiDAR (``RuntimeConfig.
+    scan_max_range_m``; default 3.5 m, an LDS-01's range)."""
+    p.add_argument(
+        "--scan-range-m",
+        type=float_between(0.5, 30.0),
+        default=None,
+        metavar="M",
+        help="how far the runtime uses the LiDAR's returns [m] (default 3.5, an LDS-01's "
+        "range; 8 for an LDS-02); a model that sees people farther needs at least its range",
+    )

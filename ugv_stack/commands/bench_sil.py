@@ -16,9 +16,10 @@ import json
 import math
 import sys
 from collections import Counter
+from dataclasses import replace
 from pathlib import Path
 
-from ugv_stack.commands.argtypes import nonneg_int
+from ugv_stack.commands.argtypes import add_scan_range_arg, nonneg_int
 from ugv_stack.errors import UserError
 from ugv_stack.stats import wilson_interval
 
@@ -86,6 +87,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="the simulated robot's LiDAR: lds01 (360 beams, 0.12-3.5 m; default) or lds02 "
         "(380-460 beams per scan, 0.16-8 m)",
     )
+    add_scan_range_arg(p)
     p.add_argument("--json", action="store_true", help="print the summary as one JSON object")
     p.add_argument("--out", default=None, help="write OUT/sil.json and OUT/sil.png")
     p.set_defaults(func=_run)
@@ -160,6 +162,7 @@ def run_episode(
     picture_dir: str | None = None,
     oracle_clearance: float | None = None,
     lidar: str = "lds01",
+    scan_range_m: float | None = None,
 ) -> list:
     """One episode per condition, on the same field, task and world seed; one record each
     (with ``oracle``, each also says whether any robot could have succeeded; with
@@ -167,7 +170,6 @@ def run_episode(
     ``picture_dir/episode_<index>_<condition>/``)."""
     from sim.sil import run_mission
     from ugv_stack.messages import Goal
-    from ugv_stack.runtime import RuntimeConfig
 
     fm, task, field_seed, world_seed = episode_setup(seed, index)
     goal = Goal(f"ep{index}", task.goal[0], task.goal[1], crop_id=task.crop_id)
@@ -186,7 +188,7 @@ def run_episode(
             seed=world_seed,
             mode=mode,
             supervisor=cond == "on",
-            config=RuntimeConfig(evade=evade, localise=localise),
+            config=_runtime_config(evade, localise, scan_range_m),
             stop_on_contact=True,
             lidar=lidar_cfg,
         )
@@ -314,15 +316,36 @@ def _init_worker(kind: str, model: str | None) -> None:
     _POLICY = make_policy(kind, model)
 
 
+def _runtime_config(evade: bool, localise: bool, scan_range_m: float | None):
+    """The runtime's configuration for an episode (``scan_range_m`` None: the default)."""
+    from ugv_stack.runtime import RuntimeConfig
+
+    cfg = RuntimeConfig(evade=evade, localise=localise)
+    if scan_range_m is None:
+        return cfg
+    return replace(cfg, scan_max_range_m=float(scan_range_m))
+
+
 def _worker(job: tuple) -> list:
     return _run_job(job, _POLICY)
 
 
 def _run_job(job: tuple, pol) -> list:
     """:func:`run_episode` for one of :func:`run_bench`'s jobs, with policy ``pol``."""
-    index, seed, mode, conditions, evade, localise, oracle, pictures, clearance, lidar = job
+    index, seed, mode, conditions, evade, localise, oracle, pictures, clearance, lidar, rng_m = job
     return run_episode(
-        index, seed, mode, pol, conditions, evade, localise, oracle, pictures, clearance, lidar
+        index,
+        seed,
+        mode,
+        pol,
+        conditions,
+        evade,
+        localise,
+        oracle,
+        pictures,
+        clearance,
+        lidar,
+        rng_m,
     )
 
 
@@ -528,6 +551,7 @@ def run_bench(
     picture_dir: str | None = None,
     oracle_clearance: float | None = None,
     lidar: str = "lds01",
+    scan_range_m: float | None = None,
 ) -> tuple[dict, list[dict]]:
     """Run the benchmark; returns (summary, per-episode records). ``only``: just these
     episode indices of the run (``episodes`` is then their count)."""
@@ -552,10 +576,33 @@ def run_bench(
     if policy == "heuristic" and model:
         raise UserError("--model: not used with --policy heuristic; give one or the other")
     pol = make_policy(policy, model)  # fail fast on a bad model, before starting workers
+    from ugv_stack.policy.observation import DEFAULT_LAYOUT
+    from ugv_stack.runtime import scan_range_problem
+
+    problem = scan_range_problem(
+        getattr(pol, "layout", DEFAULT_LAYOUT),
+        _runtime_config(True, True, scan_range_m).scan_max_range_m,
+    )
+    if problem:
+        raise UserError(
+            f"--scan-range-m: {problem} (an LDS-02 reaches 8 m: --lidar lds02 --scan-range-m 8)"
+        )
     conditions = CONDITIONS[supervisor]
     indices = list(only) if only is not None else list(range(episodes))
     jobs = [
-        (i, seed, mode, conditions, evade, localise, oracle, picture_dir, oracle_clearance, lidar)
+        (
+            i,
+            seed,
+            mode,
+            conditions,
+            evade,
+            localise,
+            oracle,
+            picture_dir,
+            oracle_clearance,
+            lidar,
+            scan_range_m,
+        )
         for i in indices
     ]
     records: list[dict] = []
@@ -602,6 +649,7 @@ def run_bench(
         "evade": evade,
         "localise": localise,
         "lidar": lidar,
+        "scan_range_m": _runtime_config(evade, localise, scan_range_m).scan_max_range_m,
         "oracle_moving_clear_m": None if not oracle else _oracle_clearance(oracle_clearance),
         "conditions": {c: summarise(rs) for c, rs in by_cond.items()},
     }
@@ -636,6 +684,7 @@ def _run(a: argparse.Namespace) -> int:
         oracle=a.oracle,
         oracle_clearance=a.oracle_clearance,
         lidar=a.lidar,
+        scan_range_m=a.scan_range_m,
         only=_parse_only(a.only),
         picture_dir=a.out if a.only is not None and a.out else None,
     )

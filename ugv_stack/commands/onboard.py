@@ -25,7 +25,7 @@ import threading
 import time
 from pathlib import Path
 
-from ugv_stack.commands.argtypes import nonneg_int
+from ugv_stack.commands.argtypes import add_scan_range_arg, nonneg_int
 from ugv_stack.errors import UserError
 from ugv_stack.messages import Pose2D
 
@@ -92,6 +92,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         "service saved in --db before it stopped (a restart under a running robot)",
     )
     p.add_argument("--no-supervisor", action="store_true", help="raw policy (benchmarks only)")
+    add_scan_range_arg(p)
     p.add_argument(
         "--realtime", action="store_true", help="pace the simulation at wall-clock speed"
     )
@@ -128,6 +129,15 @@ def field_and_start(a: argparse.Namespace):
     except Reject as r:
         raise UserError(f"--start: {r}") from None
     return fm, start
+
+
+def runtime_config(a: argparse.Namespace):
+    """The runtime's configuration from the command line (``--scan-range-m``)."""
+    from ugv_stack.runtime import RuntimeConfig
+
+    if a.scan_range_m is None:
+        return RuntimeConfig()
+    return RuntimeConfig(scan_max_range_m=float(a.scan_range_m))
 
 
 def _parse_start(text: str) -> Pose2D:
@@ -332,6 +342,7 @@ def _run(a: argparse.Namespace) -> int:
     from ugv_stack.field import DEMO_FIELD
     from ugv_stack.goals.signing import default_key_path
     from ugv_stack.policy.onnx_runner import DEFAULT_MODEL, OnnxPolicy
+    from ugv_stack.runtime import scan_range_problem
 
     resume = a.start == "resume"
     if resume and not a.ros:
@@ -345,6 +356,9 @@ def _run(a: argparse.Namespace) -> int:
     if a.out:  # now, not at shutdown: an unwritable folder must not cost the mission's report
         Path(a.out).mkdir(parents=True, exist_ok=True)
     policy = OnnxPolicy(a.model or DEFAULT_MODEL)
+    problem = scan_range_problem(policy.layout, runtime_config(a).scan_max_range_m)
+    if problem:
+        raise UserError(f"--scan-range-m: {problem} (an LDS-02 reaches 8 m: --scan-range-m 8)")
     if a.ros:  # before anything opens: these are one-line errors, with no work started
         if a.ros_config is None:
             _ros_endpoints(a)
@@ -417,6 +431,7 @@ def _run(a: argparse.Namespace) -> int:
                 start=start,
                 supervisor=not a.no_supervisor,
                 resume=resume_anchor,
+                config=runtime_config(a),
             )
             session.note_session(a.field or DEMO_FIELD, a.model or DEFAULT_MODEL)
         else:
@@ -429,6 +444,7 @@ def _run(a: argparse.Namespace) -> int:
                 seed=a.seed,
                 mode=a.sim_mode,
                 supervisor=not a.no_supervisor,
+                config=runtime_config(a),
             )
     except BaseException:
         if bridge is not None:
