@@ -274,19 +274,19 @@ def test_heuristic_warmup_fills_the_buffer_with_the_heuristic_s_actions(tmp_path
     ],
 )
 def test_bad_hyperparameter_values_are_one_line_user_errors(algo, over, needle):
-    from ugv_stack.policy.train import _make_config
+    from ugv_stack.policy.train import algo_config
 
     with pytest.raises(UserError) as e:
-        _make_config(TrainSpec(algo=algo, overrides=over))
+        algo_config(TrainSpec(algo=algo, overrides=over))
     assert str(e.value).startswith(needle) and "\n" not in str(e.value), str(e.value)
 
 
 def test_good_hyperparameter_values_keep_their_types():
-    from ugv_stack.policy.train import _make_config
+    from ugv_stack.policy.train import algo_config
 
     over = {"buffer_size": 1e5, "batch_size": 64.0, "hidden": [32, 32.0], "actor_lr": 1}
     over |= {"tau": 1, "gamma": 1.0, "expl_noise": 0, "learning_starts": 0}
-    cfg = _make_config(TrainSpec(algo="td3", overrides=over))
+    cfg = algo_config(TrainSpec(algo="td3", overrides=over))
     assert (cfg.buffer_size, cfg.batch_size, cfg.hidden) == (100_000, 64, (32, 32))
     assert type(cfg.buffer_size) is int and type(cfg.actor_lr) is float and cfg.actor_lr == 1.0
     assert (cfg.tau, cfg.gamma, cfg.expl_noise, cfg.learning_starts) == (1.0, 1.0, 0.0, 0)

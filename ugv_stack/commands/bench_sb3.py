@@ -407,7 +407,7 @@ def run_bench(a: argparse.Namespace) -> dict:
 
     from sim.env import FarmNavEnv
     from ugv_stack.policy.splits import EVAL_FIELD_SEEDS
-    from ugv_stack.policy.train import TrainSpec, _make_config, farm_env_kwargs
+    from ugv_stack.policy.train import TrainSpec, algo_config, farm_env_kwargs
 
     log = not a.json
     with tempfile.TemporaryDirectory(prefix="bench_sb3_") as tmp:
@@ -423,7 +423,7 @@ def run_bench(a: argparse.Namespace) -> dict:
             max_path_m=a.max_path_m,
             command="ugv-stack bench sb3",
         )
-        cfg = _make_config(spec)
+        cfg = algo_config(spec)
         reward_scale = cfg.reward_scale if a.sb3_reward_scale is None else a.sb3_reward_scale
         kw = farm_env_kwargs(spec)
         eval_kw = {k: v for k, v in kw.items() if k != "field"}

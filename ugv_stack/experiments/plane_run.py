@@ -101,7 +101,7 @@ def plane_spec(
     """The :class:`~ugv_stack.policy.train.TrainSpec` of one plane run (validated: a bad
     algorithm, preset or override raises :class:`~ugv_stack.errors.UserError` here)."""
     from ugv_stack.errors import UserError
-    from ugv_stack.policy.train import TrainSpec, _make_config
+    from ugv_stack.policy.train import TrainSpec, algo_config
 
     if "n_envs" in (overrides or {}):
         raise UserError(
@@ -121,7 +121,7 @@ def plane_spec(
         env_kwargs={"scenario": scenario, **(env_kwargs or {})},
         command="ugv-stack paper plane",
     )
-    _make_config(spec)
+    algo_config(spec)
     return spec
 
 

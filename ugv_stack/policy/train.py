@@ -133,7 +133,9 @@ def git_commit() -> str:
         return "unknown"
 
 
-def _make_config(spec: TrainSpec):
+def algo_config(spec: TrainSpec):
+    """The algorithm's hyperparameters for ``spec``: its preset with ``--set`` overrides
+    applied and checked (one-line UserErrors naming the flag)."""
     if spec.algo not in ALGOS:
         raise UserError(f"--algo: unknown algorithm {spec.algo!r}; expected td3 or ddpg")
     _, cfg_cls = ALGOS[spec.algo]
@@ -251,7 +253,7 @@ class Trainer:
             spec.encounters = old.encounters
             spec.encounter_route = old.encounter_route
             spec.env_kwargs = dict(old.env_kwargs or {})  # e.g. --shield: as it was
-        self.cfg = _make_config(spec)
+        self.cfg = algo_config(spec)
         self.layout = spec_layout(spec)
         if resume is not None:
             for k, v in resume["config"].items():
@@ -527,7 +529,7 @@ class Trainer:
 
 def parse_overrides(items: Sequence[str] | None) -> dict:
     """``--set NAME=VALUE`` items as a dict; a VALUE that is not JSON stays a string (checked
-    later by :func:`_make_config`)."""
+    later by :func:`algo_config`)."""
     overrides = {}
     for item in items or []:
         if "=" not in item:
