@@ -68,15 +68,25 @@ def positive_int(text: str) -> int:
     return _require(v, v >= 1, "an integer >= 1", text)
 
 
+def _between(parse: Callable[[str], float], lo, hi, what: str, name: str) -> Callable:
+    """The type ``what`` from ``lo`` to ``hi`` (both included), read by ``parse``."""
+
+    def check(text: str):
+        v = parse(text)
+        return _require(v, lo <= v <= hi, f"{what} from {lo} to {hi}", text)
+
+    check.__name__ = name
+    return check
+
+
 def int_between(lo: int, hi: int) -> Callable[[str], int]:
     """The type ``an integer lo..hi`` (both included)."""
+    return _between(_int, lo, hi, "an integer", f"int_{lo}_{hi}")
 
-    def check(text: str) -> int:
-        v = _int(text)
-        return _require(v, lo <= v <= hi, f"an integer from {lo} to {hi}", text)
 
-    check.__name__ = f"int_{lo}_{hi}"
-    return check
+def float_between(lo: float, hi: float) -> Callable[[str], float]:
+    """The type ``a number lo..hi`` (both included; finite)."""
+    return _between(finite, lo, hi, "a number", f"float_{lo:g}_{hi:g}")
 
 
 def seed(text: str) -> int:
@@ -91,23 +101,12 @@ class OneLineParser(argparse.ArgumentParser):
         self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
 
 
-def float_between(lo: float, hi: float) -> Callable[[str], float]:
-    """The type ``a number lo..hi`` (both included)."""
-
-    def check(text: str) -> float:
-        v = finite(text)
-        return _require(v, lo <= v <= hi, f"a number from {lo:g} to {hi:g}", text)
-
-    check.__name__ = f"float_{lo:g}_{hi:g}"
-    return check
-
-
 def add_scan_range_arg(p: argparse.ArgumentParser) -> None:
     """``--scan-range-m M``: how far the runtime uses the LiDAR (``RuntimeConfig.
     scan_max_range_m``; default 3.5 m, an LDS-01's range)."""
     p.add_argument(
         "--scan-range-m",
-        type=float_between(0.5, 30.0),
+        type=float_between(0.5, 30),
         default=None,
         metavar="M",
         help="how far the runtime uses the LiDAR's returns [m] (default 3.5, an LDS-01's "

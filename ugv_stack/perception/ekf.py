@@ -420,26 +420,14 @@ class OdomEKF:
         try:
             kf.update(z.reshape(-1, 1), R=e.R, H=e.H)
             y = kf.y
-            if len(y) == 1:  # the IMU's yaw rate: scalars (the same products, in order)
-                y0 = float(y[0, 0])
-                d2 = y0 * float(kf.SI[0, 0]) * y0
-            else:
-                d2 = float((y.T @ kf.SI @ y)[0, 0])
+            d2 = float((y.T @ kf.SI @ y)[0, 0])
         except np.linalg.LinAlgError:
             d2 = math.inf
         if not (d2 <= e.gate):
             self._last_was_gated = True
             return False
-        xn = kf.x.reshape(DIM_X)  # new arrays, owned by this entry
         Pn = kf.P
-        Pn = 0.5 * (Pn + Pn.T)
-        # One check for NaN or inf anywhere (a sum of finite entries this size cannot overflow).
-        if not math.isfinite(float(xn.sum()) + float(Pn.sum())):
-            self.counters.invalid += 1
-            return False
-        xn[YAW] = _wrap(float(xn[YAW]))
-        e.x, e.P = xn, Pn
-        return True
+        return self._store(e, kf.x.reshape(DIM_X), 0.5 * (Pn + Pn.T))  # new arrays
 
     def _apply_scalar(self, e: _Entry, xp: np.ndarray, Pp: np.ndarray) -> bool:
         """The update for a one-entry measurement (the IMU's yaw rate) in closed form.
@@ -466,6 +454,12 @@ class OdomEKF:
         Pn = Pp - np.outer(pj, pj) * (1.0 / s)
         Pn += Pn.T  # symmetric as the generic path's (a predicted prior may be off in the
         Pn *= 0.5  # last bits); numpy buffers the overlapping transpose
+        return self._store(e, xn, Pn)
+
+    def _store(self, e: _Entry, xn: np.ndarray, Pn: np.ndarray) -> bool:
+        """Keep the posterior ``(xn, Pn)`` (arrays owned by ``e`` from now on) unless it holds
+        NaN or inf (counted invalid)."""
+        # One check for NaN or inf anywhere (a sum of finite entries this size cannot overflow).
         if not math.isfinite(float(xn.sum()) + float(Pn.sum())):
             self.counters.invalid += 1
             return False
