@@ -16,10 +16,10 @@ import json
 import math
 import sys
 from collections import Counter
-from dataclasses import replace
 from pathlib import Path
 
 from ugv_stack.commands.argtypes import add_scan_range_arg, nonneg_int
+from ugv_stack.commands.onboard import check_scan_range, runtime_config
 from ugv_stack.errors import UserError
 from ugv_stack.stats import wilson_interval
 
@@ -188,7 +188,7 @@ def run_episode(
             seed=world_seed,
             mode=mode,
             supervisor=cond == "on",
-            config=_runtime_config(evade, localise, scan_range_m),
+            config=runtime_config(scan_range_m, evade=evade, localise=localise),
             stop_on_contact=True,
             lidar=lidar_cfg,
         )
@@ -314,16 +314,6 @@ def lidar_config(name: str, world_seed: int):
 def _init_worker(kind: str, model: str | None) -> None:
     global _POLICY
     _POLICY = make_policy(kind, model)
-
-
-def _runtime_config(evade: bool, localise: bool, scan_range_m: float | None):
-    """The runtime's configuration for an episode (``scan_range_m`` None: the default)."""
-    from ugv_stack.runtime import RuntimeConfig
-
-    cfg = RuntimeConfig(evade=evade, localise=localise)
-    if scan_range_m is None:
-        return cfg
-    return replace(cfg, scan_max_range_m=float(scan_range_m))
 
 
 def _worker(job: tuple) -> list:
@@ -576,17 +566,8 @@ def run_bench(
     if policy == "heuristic" and model:
         raise UserError("--model: not used with --policy heuristic; give one or the other")
     pol = make_policy(policy, model)  # fail fast on a bad model, before starting workers
-    from ugv_stack.policy.observation import DEFAULT_LAYOUT
-    from ugv_stack.runtime import scan_range_problem
-
-    problem = scan_range_problem(
-        getattr(pol, "layout", DEFAULT_LAYOUT),
-        _runtime_config(True, True, scan_range_m).scan_max_range_m,
-    )
-    if problem:
-        raise UserError(
-            f"--scan-range-m: {problem} (an LDS-02 reaches 8 m: --lidar lds02 --scan-range-m 8)"
-        )
+    config = runtime_config(scan_range_m, evade=evade, localise=localise)
+    check_scan_range(pol, config, hint="--lidar lds02 --scan-range-m 8")
     conditions = CONDITIONS[supervisor]
     indices = list(only) if only is not None else list(range(episodes))
     jobs = [
@@ -649,7 +630,7 @@ def run_bench(
         "evade": evade,
         "localise": localise,
         "lidar": lidar,
-        "scan_range_m": _runtime_config(evade, localise, scan_range_m).scan_max_range_m,
+        "scan_range_m": config.scan_max_range_m,
         "oracle_moving_clear_m": None if not oracle else _oracle_clearance(oracle_clearance),
         "conditions": {c: summarise(rs) for c, rs in by_cond.items()},
     }

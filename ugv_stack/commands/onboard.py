@@ -131,13 +131,25 @@ def field_and_start(a: argparse.Namespace):
     return fm, start
 
 
-def runtime_config(a: argparse.Namespace):
-    """The runtime's configuration from the command line (``--scan-range-m``)."""
+def runtime_config(scan_range_m: float | None = None, **settings):
+    """``RuntimeConfig(**settings)`` with ``--scan-range-m`` applied (None: the default range);
+    shared by ``run`` and ``bench sil``."""
     from ugv_stack.runtime import RuntimeConfig
 
-    if a.scan_range_m is None:
-        return RuntimeConfig()
-    return RuntimeConfig(scan_max_range_m=float(a.scan_range_m))
+    if scan_range_m is not None:
+        settings["scan_max_range_m"] = float(scan_range_m)
+    return RuntimeConfig(**settings)
+
+
+def check_scan_range(policy, config, hint: str = "--scan-range-m 8") -> None:
+    """The runtime's refusal of a model that sees people beyond ``config``'s scan range, as a
+    one-line error naming ``--scan-range-m``, before anything opens."""
+    from ugv_stack.policy.observation import DEFAULT_LAYOUT
+    from ugv_stack.runtime import scan_range_problem
+
+    problem = scan_range_problem(getattr(policy, "layout", DEFAULT_LAYOUT), config.scan_max_range_m)
+    if problem:
+        raise UserError(f"--scan-range-m: {problem} (an LDS-02 reaches 8 m: {hint})")
 
 
 def _parse_start(text: str) -> Pose2D:
@@ -342,7 +354,6 @@ def _run(a: argparse.Namespace) -> int:
     from ugv_stack.field import DEMO_FIELD
     from ugv_stack.goals.signing import default_key_path
     from ugv_stack.policy.onnx_runner import DEFAULT_MODEL, OnnxPolicy
-    from ugv_stack.runtime import scan_range_problem
 
     resume = a.start == "resume"
     if resume and not a.ros:
@@ -356,9 +367,8 @@ def _run(a: argparse.Namespace) -> int:
     if a.out:  # now, not at shutdown: an unwritable folder must not cost the mission's report
         Path(a.out).mkdir(parents=True, exist_ok=True)
     policy = OnnxPolicy(a.model or DEFAULT_MODEL)
-    problem = scan_range_problem(policy.layout, runtime_config(a).scan_max_range_m)
-    if problem:
-        raise UserError(f"--scan-range-m: {problem} (an LDS-02 reaches 8 m: --scan-range-m 8)")
+    config = runtime_config(a.scan_range_m)
+    check_scan_range(policy, config)
     if a.ros:  # before anything opens: these are one-line errors, with no work started
         if a.ros_config is None:
             _ros_endpoints(a)
@@ -431,7 +441,7 @@ def _run(a: argparse.Namespace) -> int:
                 start=start,
                 supervisor=not a.no_supervisor,
                 resume=resume_anchor,
-                config=runtime_config(a),
+                config=config,
             )
             session.note_session(a.field or DEMO_FIELD, a.model or DEFAULT_MODEL)
         else:
@@ -444,7 +454,7 @@ def _run(a: argparse.Namespace) -> int:
                 seed=a.seed,
                 mode=a.sim_mode,
                 supervisor=not a.no_supervisor,
-                config=runtime_config(a),
+                config=config,
             )
     except BaseException:
         if bridge is not None:
