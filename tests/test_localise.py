@@ -141,3 +141,116 @@ def test_sil_field_pose_recovers_from_a_misplaced_start_and_stays_on_the_truth()
         assert max(errs[50:]) < 0.01, max(errs[50:])
     finally:
         s.close()
+
+
+def _numpy_step(mm: MapMatcher, pts: np.ndarray, pose: Pose2D) -> MatchStep | None:
+    """The matcher written with numpy array operations (its implementation before the compiled
+    kernel): the reference the kernel must reproduce."""
+    cfg = mm.config
+    if len(pts) < cfg.min_points:
+        return None
+    pts = pts[:: cfg.stride]
+    c, s = math.cos(pose.yaw), math.sin(pose.yaw)
+    rx = c * pts[:, 0] - s * pts[:, 1]
+    ry = s * pts[:, 0] + c * pts[:, 1]
+    keep = rx * rx + ry * ry <= cfg.max_range_m**2
+    rx, ry = rx[keep], ry[keep]
+    wx, wy = rx + pose.x, ry + pose.y
+    n = len(wx)
+    if n < cfg.min_points:
+        return None
+    sides = np.stack([-wx, wx - mm.width, -wy, wy - mm.height])
+    side = np.argmin(np.abs(sides), axis=0)
+    res = sides[side, np.arange(n)]
+    nx = np.where(side == 0, -1.0, np.where(side == 1, 1.0, 0.0))
+    ny = np.where(side == 2, -1.0, np.where(side == 3, 1.0, 0.0))
+    lm = mm._n + side
+    if mm._n:
+        i = np.minimum(np.maximum((wx * (1.0 / mm.CELL_M)).astype(np.intp), 0), mm._nx - 1)
+        j = np.minimum(np.maximum((wy * (1.0 / mm.CELL_M)).astype(np.intp), 0), mm._ny - 1)
+        cand = mm._near[i, j]
+        dx, dy = wx[:, None] - mm._cx[cand], wy[:, None] - mm._cy[cand]
+        d = np.sqrt(dx * dx + dy * dy)
+        e = d - mm._cr[cand]
+        k = np.argmin(np.abs(e), axis=1)
+        rows = np.arange(n)
+        e, d, best = e[rows, k], d[rows, k], cand[rows, k]
+        circle = (np.abs(e) < np.abs(res)) & (d > 1e-9)
+        res = np.where(circle, e, res)
+        dd = np.where(circle, d, 1.0)
+        nx = np.where(circle, dx[rows, k] / dd, nx)
+        ny = np.where(circle, dy[rows, k] / dd, ny)
+        lm = np.where(circle, best, lm)
+    used = np.abs(res) <= cfg.gate_m
+    m = int(np.count_nonzero(used))
+    if m < cfg.min_points:
+        return None
+    landmarks = int(np.count_nonzero(np.bincount(lm[used], minlength=mm._n + 4)))
+    if landmarks < cfg.min_landmarks:
+        return None
+    e, ax, ay = res[used], nx[used], ny[used]
+    ath = ay * rx[used] - ax * ry[used]
+    a = np.abs(e)
+    w = np.where(a <= cfg.huber_m, 1.0, cfg.huber_m / np.maximum(a, 1e-12))
+    H = np.array(
+        [
+            [w @ (ax * ax), w @ (ax * ay), w @ (ax * ath)],
+            [w @ (ax * ay), w @ (ay * ay), w @ (ay * ath)],
+            [w @ (ax * ath), w @ (ay * ath), w @ (ath * ath) + 1e-9],
+        ]
+    )
+    half_tr, half_diff = 0.5 * (H[0, 0] + H[1, 1]), 0.5 * (H[0, 0] - H[1, 1])
+    if not half_tr - math.sqrt(half_diff**2 + H[0, 1] ** 2) >= cfg.min_info:
+        return None
+    delta = -np.linalg.solve(H, np.array([w @ (ax * e), w @ (ay * e), w @ (ath * e)]))
+    return MatchStep(*map(float, delta), m, landmarks, math.sqrt(float(e @ e) / m))
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_compiled_match_equals_the_numpy_reference(seed):
+    """Scans from random free poses of a generated field, matched from an estimate off by up
+    to 0.1 m and 0.05 rad (with noise and spurious returns): the kernel's step is the numpy
+    reference's to rounding, and both refuse the same matches."""
+    rng = np.random.default_rng(seed)
+    fm = generate_field(seed + 3)
+    mm = MapMatcher(fm)
+    agreed = accepted = 0
+    while agreed < 40:
+        x, y = rng.uniform(0.3, fm.width - 0.3), rng.uniform(0.3, fm.height - 0.3)
+        if fm.clearance(x, y) < 0.2:
+            continue
+        truth = Pose2D(float(x), float(y), float(rng.uniform(-math.pi, math.pi)))
+        pts = _ray_scan(fm, truth)
+        pts = pts + rng.normal(0.0, 0.01, pts.shape)
+        extra = rng.uniform(-3.0, 3.0, (int(rng.integers(0, 30)), 2))  # people, clutter
+        pts = np.concatenate([pts, extra])[rng.permutation(len(pts) + len(extra))]
+        est = Pose2D(
+            truth.x + rng.uniform(-0.1, 0.1),
+            truth.y + rng.uniform(-0.1, 0.1),
+            truth.yaw + rng.uniform(-0.05, 0.05),
+        )
+        got, ref = mm.step(pts, est), _numpy_step(mm, pts, est)
+        assert (got is None) == (ref is None), (truth, est)
+        if got is not None:
+            accepted += 1
+            assert (got.points, got.landmarks) == (ref.points, ref.landmarks)
+            np.testing.assert_allclose(
+                [got.dx, got.dy, got.dyaw, got.rms_m],
+                [ref.dx, ref.dy, ref.dyaw, ref.rms_m],
+                rtol=1e-9,
+                atol=1e-12,
+            )
+        agreed += 1
+    assert accepted >= 10  # the comparison covered accepted steps, not only refusals
+
+
+def test_compiled_match_on_a_field_without_plants():
+    """Only the fence to match: the kernel's no-circle path against the reference."""
+    fm = field_from_dict({"name": "bare", "size": [6.0, 4.0]})
+    mm = MapMatcher(fm)
+    truth = Pose2D(1.0, 1.0, 0.3)
+    pts = _ray_scan(fm, truth)
+    est = Pose2D(1.03, 0.98, 0.31)
+    got, ref = mm.step(pts, est), _numpy_step(mm, pts, est)
+    assert got is not None and ref is not None
+    np.testing.assert_allclose([got.dx, got.dy, got.dyaw], [ref.dx, ref.dy, ref.dyaw], rtol=1e-9)

@@ -182,7 +182,7 @@ def test_tracker_same_tracks_with_kd_tree_static_mask():
     centers, radii = fm.static_circles()
     circles = [(x, y, r) for (x, y), r in zip(centers, radii, strict=True)]
     a, b = PeopleTracker(fm), PeopleTracker(fm)
-    b._grid = b._raster = None  # the k-d tree path
+    b._grid = None  # the k-d tree path
     for k in range(40):
         t = k * SCAN_DT
         pose = Pose2D(3.0 + 0.005 * k, 2.0, 0.3 + 0.005 * k)
@@ -200,16 +200,17 @@ def test_tracker_same_tracks_with_kd_tree_static_mask():
 
 
 @pytest.mark.parametrize("seed", [3, 17])
-def test_raster_static_mask_equals_the_exact_rule(seed):
-    """The raster decides what it can, the exact query the rest: the same mask as the k-d tree
-    for random points and range-dependent tolerances (stones of other radii included)."""
+def test_compiled_static_mask_equals_the_exact_rule(seed):
+    """The compiled mask (and the k-d tree for tolerances past its table) gives the k-d tree's
+    mask for random points and range-dependent tolerances (stones of other radii included),
+    with and without a sensor origin; points far from the origin take the k-d tree."""
     from ugv_stack.fieldgen import generate_field
 
     rng = np.random.default_rng(seed)
     for fm in (load_field("deploy/fields/demo_field.yaml"), generate_field(seed)):
         a, b = PeopleTracker(fm), PeopleTracker(fm)
-        b._grid = b._raster = None
-        assert a._raster is not None
+        b._grid = None
+        assert a._grid is not None
         c, r = fm.static_circles()
         for _ in range(20):
             # Points near plant surfaces (the hard cases) and anywhere in the field.
@@ -220,9 +221,16 @@ def test_raster_static_mask_equals_the_exact_rule(seed):
             anywhere = rng.uniform([-0.5, -0.5], [fm.width + 0.5, fm.height + 0.5], (200, 2))
             pts = np.vstack([near, anywhere])
             origin = tuple(rng.uniform([0, 0], [fm.width, fm.height]))
-            got = a._static_mask(pts, origin)
-            assert np.array_equal(got, b._static_mask(pts, origin))
-            assert 0 < got.sum() < len(pts)
+            for o in (origin, None):
+                got = a._static_mask(pts, o)
+                assert np.array_equal(got, b._static_mask(pts, o))
+                assert 0 < got.sum() < len(pts)
+        far = np.array([[fm.width / 2, fm.height / 2]])  # tolerance past the compiled table
+        assert np.array_equal(
+            a._static_mask(far, (-20.0, -20.0)), b._static_mask(far, (-20.0, -20.0))
+        )
+        nan = np.full((3, 2), np.nan)
+        assert not a._static_mask(nan, (1.0, 1.0)).any() and not a._static_mask(nan).any()
 
 
 def test_track_snapshots_do_not_alias_filter_state():

@@ -8,6 +8,7 @@ telemetry, and stops the robot with SIGINT once every goal has reached a final s
 
 from __future__ import annotations
 
+import collections
 import json
 import math
 import os
@@ -31,8 +32,26 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
-def _wait_ready(proc: subprocess.Popen, timeout_s: float) -> dict:
-    """Read the child's stdout until its ``ready`` line."""
+def _drain_stderr(proc: subprocess.Popen, keep: int = 50) -> collections.deque:
+    """Read the child's stderr on a thread for as long as it runs (a full pipe would block
+    the child), keeping its last ``keep`` lines for error messages."""
+    tail: collections.deque = collections.deque(maxlen=keep)
+
+    def reader() -> None:
+        for line in proc.stderr:
+            tail.append(line.rstrip("\n"))
+
+    threading.Thread(target=reader, daemon=True).start()
+    return tail
+
+
+def _last_error(tail: collections.deque, proc: subprocess.Popen) -> str:
+    lines = [ln for ln in tail if ln.strip()]
+    return lines[-1].strip() if lines else str(proc.returncode)
+
+
+def _wait_ready(proc: subprocess.Popen, timeout_s: float, errors: collections.deque) -> dict:
+    """Read the child's stdout until its ``ready`` line (and on, on a thread)."""
     box: dict = {}
 
     def reader() -> None:
@@ -50,8 +69,9 @@ def _wait_ready(proc: subprocess.Popen, timeout_s: float) -> dict:
     deadline = time.monotonic() + timeout_s
     while "ready" not in box:
         if proc.poll() is not None:
-            err = proc.stderr.read().strip().splitlines()
-            raise UserError(f"the onboard process exited: {err[-1] if err else proc.returncode}")
+            proc.wait()
+            time.sleep(0.2)  # the stderr reader's last lines
+            raise UserError(f"the onboard process exited: {_last_error(errors, proc)}")
         if time.monotonic() > deadline:
             proc.kill()
             raise UserError(f"the onboard process was not ready within {timeout_s:.0f} s")
@@ -91,9 +111,10 @@ def run_linked(a, fm, goals) -> int:
     t0 = time.perf_counter()
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+    errors = _drain_stderr(proc)
     session = client = follower = None
     try:
-        _wait_ready(proc, 60.0)
+        _wait_ready(proc, 60.0, errors)
         session = open_session(make_config(connect=[endpoint], listen=[]))
         keys = LinkKeys(ROBOT, prefix_for_field(fm.name))
         client = GroundClient(session, keys, Signer(load_key(key_path), ROBOT))
@@ -171,10 +192,7 @@ def run_linked(a, fm, goals) -> int:
                 proc.kill()
     rep_path = out_dir / "report.json"
     if not rep_path.is_file():
-        err = proc.stderr.read().strip().splitlines() if proc.stderr else []
-        raise UserError(
-            f"the onboard process wrote no report ({err[-1] if err else proc.returncode})"
-        )
+        raise UserError(f"the onboard process wrote no report ({_last_error(errors, proc)})")
     report = json.loads(rep_path.read_text())
     report["link"] = {
         "endpoint": endpoint,

@@ -581,19 +581,21 @@ def _run(a: argparse.Namespace) -> int:
                     "samples": bridge.recorder.written,
                     "dropped": bridge.recorder.dropped,
                 }
-        handle.close()
-        if a.out and a.ros:
-            write_ros_report(Path(a.out), fm, res, extra["ros"], supervisor=not a.no_supervisor)
-        elif a.out:
-            write_report(
-                Path(a.out),
-                fm,
-                res,
-                supervisor=not a.no_supervisor,
-                mode=a.sim_mode,
-                seed=a.seed,
-                goals=points,
-            )
+        try:  # the report before the link closes: a link that hangs on close costs no report
+            if a.out and a.ros:
+                write_ros_report(Path(a.out), fm, res, extra["ros"], supervisor=not a.no_supervisor)
+            elif a.out:
+                write_report(
+                    Path(a.out),
+                    fm,
+                    res,
+                    supervisor=not a.no_supervisor,
+                    mode=a.sim_mode,
+                    seed=a.seed,
+                    goals=points,
+                )
+        finally:
+            handle.close()
         print(
             json.dumps(
                 {"event": "stopped", "goals": len(res.goals), **counters, **extra}, default=str

@@ -29,6 +29,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from ugv_stack.field import FieldMap
+from ugv_stack.jit import kernel
 from ugv_stack.messages import Pose2D
 
 
@@ -80,19 +81,26 @@ class MapMatcher:
         self._n = n
         self._nx = max(int(math.ceil(self.width / self.CELL_M)), 1)
         self._ny = max(int(math.ceil(self.height / self.CELL_M)), 1)
-        self._near = None
+        # Sentinel centre n: far away, radius 0 (never within the gate).
+        self._cx = np.append(self._centers[:, 0], 1e9)
+        self._cy = np.append(self._centers[:, 1], 1e9)
+        self._cr = np.append(self._radii, 0.0)
+        self._near = np.zeros((1, 1, 2), dtype=np.intp)  # no circles: the kernel skips them
         if n:
-            # Sentinel centre n: far away, radius 0 (never within the gate).
-            self._cx = np.append(self._centers[:, 0], 1e9)
-            self._cy = np.append(self._centers[:, 1], 1e9)
-            self._cr = np.append(self._radii, 0.0)
             xs = (np.arange(self._nx) + 0.5) * self.CELL_M
             ys = (np.arange(self._ny) + 0.5) * self.CELL_M
             gx, gy = np.meshgrid(xs, ys, indexing="ij")
             k = min(2, n)
             _, idx = cKDTree(self._centers).query(np.column_stack([gx.ravel(), gy.ravel()]), k=k)
             idx = np.asarray(idx).reshape(self._nx, self._ny, k)
-            self._near = idx if k == 2 else np.concatenate([idx, np.full_like(idx, n)], axis=2)
+            near = idx if k == 2 else np.concatenate([idx, np.full_like(idx, n)], axis=2)
+            self._near = np.ascontiguousarray(near, dtype=np.intp)
+        # Compile (or load) the kernel now, not on the control loop's first scan: for writable
+        # returns and for read-only ones (a scan's cached points), two numba specialisations.
+        warm = np.zeros((self.config.min_points, 2))
+        self.step(warm, Pose2D(0.0, 0.0, 0.0))
+        warm.flags.writeable = False
+        self.step(warm, Pose2D(0.0, 0.0, 0.0))
 
     def step(self, pts: np.ndarray, pose: Pose2D) -> MatchStep | None:
         """One step from ``pose`` (field frame) for returns ``pts`` (n, 2) [m] in the robot frame,
@@ -100,57 +108,27 @@ class MapMatcher:
         cfg = self.config
         if len(pts) < cfg.min_points:
             return None
-        pts = pts[:: cfg.stride]
-        c, s = math.cos(pose.yaw), math.sin(pose.yaw)
-        rx = c * pts[:, 0] - s * pts[:, 1]
-        ry = s * pts[:, 0] + c * pts[:, 1]
-        keep = rx * rx + ry * ry <= cfg.max_range_m**2
-        rx, ry = rx[keep], ry[keep]
-        wx, wy = rx + pose.x, ry + pose.y
-        n = len(wx)
-        if n < cfg.min_points:
+        sums, n, m, landmarks = _match_sums(
+            np.ascontiguousarray(pts, dtype=np.float64),
+            cfg.stride,
+            pose.x,
+            pose.y,
+            pose.yaw,
+            cfg.max_range_m**2,
+            self.width,
+            self.height,
+            self._near,
+            self._cx,
+            self._cy,
+            self._cr,
+            self._n,
+            self.CELL_M,
+            cfg.gate_m,
+            cfg.huber_m,
+        )
+        if n < cfg.min_points or m < cfg.min_points or landmarks < cfg.min_landmarks:
             return None
-        gate = cfg.gate_m
-        # Fence: the nearest side, residual along its outward normal.
-        sides = np.stack([-wx, wx - self.width, -wy, wy - self.height])  # (4, n)
-        side = np.argmin(np.abs(sides), axis=0)
-        res = sides[side, np.arange(n)]
-        nx = np.where(side == 0, -1.0, np.where(side == 1, 1.0, 0.0))
-        ny = np.where(side == 2, -1.0, np.where(side == 3, 1.0, 0.0))
-        lm = self._n + side
-        if self._near is not None:
-            i = np.minimum(np.maximum((wx * (1.0 / self.CELL_M)).astype(np.intp), 0), self._nx - 1)
-            j = np.minimum(np.maximum((wy * (1.0 / self.CELL_M)).astype(np.intp), 0), self._ny - 1)
-            cand = self._near[i, j]  # (n, 2)
-            dx = wx[:, None] - self._cx[cand]
-            dy = wy[:, None] - self._cy[cand]
-            d = np.sqrt(dx * dx + dy * dy)
-            e = d - self._cr[cand]
-            k = np.argmin(np.abs(e), axis=1)
-            rows = np.arange(n)
-            e, d, best = e[rows, k], d[rows, k], cand[rows, k]
-            circle = (np.abs(e) < np.abs(res)) & (d > 1e-9)
-            res = np.where(circle, e, res)
-            dd = np.where(circle, d, 1.0)
-            nx = np.where(circle, dx[rows, k] / dd, nx)
-            ny = np.where(circle, dy[rows, k] / dd, ny)
-            lm = np.where(circle, best, lm)
-        used = np.abs(res) <= gate
-        m = int(np.count_nonzero(used))
-        if m < cfg.min_points:
-            return None
-        landmarks = int(np.count_nonzero(np.bincount(lm[used], minlength=self._n + 4)))
-        if landmarks < cfg.min_landmarks:
-            return None
-        e, ax, ay = res[used], nx[used], ny[used]
-        # d(residual)/d(dx, dy, dyaw): the normal, and the normal . perp(point - robot).
-        ath = ay * rx[used] - ax * ry[used]
-        a = np.abs(e)
-        w = np.where(a <= cfg.huber_m, 1.0, cfg.huber_m / np.maximum(a, 1e-12))
-        wx_, wy_, wt = w * ax, w * ay, w * ath
-        h00, h01, h02 = float(wx_ @ ax), float(wx_ @ ay), float(wx_ @ ath)
-        h11, h12, h22 = float(wy_ @ ay), float(wy_ @ ath), float(wt @ ath)
-        g0, g1, g2 = float(wx_ @ e), float(wy_ @ e), float(wt @ e)
+        h00, h01, h02, h11, h12, h22, g0, g1, g2, ee = (float(v) for v in sums)
         # Smallest eigenvalue of the (x, y) block, closed form.
         half_tr, half_diff = 0.5 * (h00 + h11), 0.5 * (h00 - h11)
         if not half_tr - math.sqrt(half_diff * half_diff + h01 * h01) >= cfg.min_info:
@@ -162,8 +140,82 @@ class MapMatcher:
             return None
         if not np.isfinite(delta).all():
             return None
-        rms = math.sqrt(float(e @ e) / m)
+        rms = math.sqrt(ee / m)
         return MatchStep(float(delta[0]), float(delta[1]), float(delta[2]), m, landmarks, rms)
+
+
+@kernel
+def _match_sums(pts, stride, px, py, yaw, max_r2, width, height, near, cx, cy, cr, ncirc, cell,
+                gate, huber):  # fmt: skip
+    """The pairing and the Gauss-Newton sums of :meth:`MapMatcher.step`, in one loop.
+
+    Every ``stride``-th return of ``pts`` (robot frame [m]) within ``sqrt(max_r2)`` is moved to
+    the field frame with the pose (``px``, ``py``, ``yaw``) and paired with the nearest surface:
+    the nearest fence side (residual along its outward normal), or the nearer of the raster cell's
+    two plant / stone circles (``near`` (nx, ny, 2) indices into ``cx``, ``cy``, ``cr``; index
+    ``ncirc`` is a far sentinel) when its surface is nearer. Ties go to the first (the fence
+    sides in the order x = 0, x = width, y = 0, y = height; then the cell's first circle).
+    Pairs within ``gate`` [m] enter the Huber-weighted normal equations.
+
+    Returns (sums, n, m, landmarks): sums = (H00, H01, H02, H11, H12, H22, g0, g1, g2, sum of
+    squared residuals) over the paired returns, ``n`` returns in range, ``m`` paired, and the
+    number of distinct landmarks among the pairs (each circle, each fence side).
+    """
+    c, s = math.cos(yaw), math.sin(yaw)
+    nxc, nyc = near.shape[0], near.shape[1]
+    out = np.zeros(10)
+    seen = np.zeros(ncirc + 4, np.bool_)
+    n = 0
+    m = 0
+    landmarks = 0
+    for q in range(0, pts.shape[0], stride):
+        rx = c * pts[q, 0] - s * pts[q, 1]
+        ry = s * pts[q, 0] + c * pts[q, 1]
+        if not rx * rx + ry * ry <= max_r2:
+            continue
+        n += 1
+        wx, wy = rx + px, ry + py
+        res, side = -wx, 0
+        for k, r in ((1, wx - width), (2, -wy), (3, wy - height)):
+            if abs(r) < abs(res):
+                res, side = r, k
+        ax = -1.0 if side == 0 else (1.0 if side == 1 else 0.0)
+        ay = -1.0 if side == 2 else (1.0 if side == 3 else 0.0)
+        lm = ncirc + side
+        if ncirc > 0:
+            i = min(max(int(wx * (1.0 / cell)), 0), nxc - 1)
+            j = min(max(int(wy * (1.0 / cell)), 0), nyc - 1)
+            best, eb, db, dxb, dyb = -1, 0.0, 0.0, 0.0, 0.0
+            for k in range(near.shape[2]):
+                ci = near[i, j, k]
+                dx, dy = wx - cx[ci], wy - cy[ci]
+                d = math.sqrt(dx * dx + dy * dy)
+                e = d - cr[ci]
+                if best < 0 or abs(e) < abs(eb):
+                    best, eb, db, dxb, dyb = ci, e, d, dx, dy
+            if abs(eb) < abs(res) and db > 1e-9:
+                res, ax, ay, lm = eb, dxb / db, dyb / db, best
+        if not abs(res) <= gate:
+            continue
+        m += 1
+        if not seen[lm]:
+            seen[lm] = True
+            landmarks += 1
+        # d(residual)/d(dx, dy, dyaw): the normal, and the normal . perp(point - robot).
+        ath = ay * rx - ax * ry
+        a = abs(res)
+        w = 1.0 if a <= huber else huber / max(a, 1e-12)
+        out[0] += w * ax * ax
+        out[1] += w * ax * ay
+        out[2] += w * ax * ath
+        out[3] += w * ay * ay
+        out[4] += w * ay * ath
+        out[5] += w * ath * ath
+        out[6] += w * ax * res
+        out[7] += w * ay * res
+        out[8] += w * ath * res
+        out[9] += res * res
+    return out, n, m, landmarks
 
 
 def apply_step(

@@ -38,9 +38,10 @@ from scipy.optimize import linear_sum_assignment
 from scipy.spatial import cKDTree
 
 from ugv_stack.field import PERSON_RADIUS_M, FieldMap
-from ugv_stack.messages import Pose2D
+from ugv_stack.jit import kernel
+from ugv_stack.messages import Header, Pose2D, Scan
 from ugv_stack.perception.ekf import small_inv
-from ugv_stack.perception.scan import CleanScan
+from ugv_stack.perception.scan import CleanScan, clean_scan
 
 CLUSTER_GAP_M = 0.25  # neighbouring returns closer than this belong to one object [m]
 MIN_POINTS = 3  # a cluster needs this many returns
@@ -158,43 +159,12 @@ def cluster_points(points: np.ndarray, gap: float = CLUSTER_GAP_M, wrap: bool = 
     return groups
 
 
-def _cluster_starts(
-    points: np.ndarray, gap: float, wrap: bool
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """``points`` rotated so that a cluster wrapping past the scan's end comes first, each
-    cluster's first index in them, and each cluster's point count (the order of
-    :func:`cluster_points`)."""
-    n = len(points)
-    dx = points[1:, 0] - points[:-1, 0]
-    dy = points[1:, 1] - points[:-1, 1]
-    cuts = np.flatnonzero(np.hypot(dx, dy) > gap) + 1
-    if wrap and len(cuts) and np.hypot(*(points[0] - points[-1])) <= gap:
-        # The last group continues into the first: rotate it to the front (same order as
-        # cluster_points: last group's points, then the first group's).
-        shift = int(cuts[-1])
-        points = np.concatenate([points[shift:], points[:shift]])
-        cuts = cuts[:-1] + (n - shift)
-    starts = np.concatenate([[0], cuts])
-    return points, starts, np.diff(np.append(starts, n))
-
-
 def cluster_stats(
     points: np.ndarray, gap: float = CLUSTER_GAP_M, wrap: bool = True
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The clusters of :func:`cluster_points`, in the same order, without a Python loop:
+    """The clusters of :func:`cluster_points`, in the same order, in one compiled pass:
     (point count (m,), centroid (m, 2), bounding-box diagonal (m,)) per cluster."""
-    if len(points) == 0:
-        return np.zeros(0, np.int64), np.zeros((0, 2)), np.zeros(0)
-    points, starts, counts = _cluster_starts(points, gap, wrap)
-    return (counts, *_centroids_extents(points, starts, counts))
-
-
-def _centroids_extents(
-    points: np.ndarray, starts: np.ndarray, counts: np.ndarray
-) -> tuple[np.ndarray, np.ndarray]:
-    """Centroid (m, 2) and bounding-box diagonal (m,) of the clusters of :func:`_cluster_starts`."""
-    ext = np.maximum.reduceat(points, starts, axis=0) - np.minimum.reduceat(points, starts, axis=0)
-    return np.add.reduceat(points, starts, axis=0) / counts[:, None], np.hypot(ext[:, 0], ext[:, 1])
+    return cluster_bodies(points, (0.0, 0.0), 0.0, gap, wrap)
 
 
 def cluster_bodies(
@@ -215,20 +185,77 @@ def cluster_bodies(
     of the supervisor's body model (a disk of that radius round the track) is where the
     LiDAR saw it. With ``body_radius`` 0 this is the centroid.
     """
-    if body_radius <= 0.0 or len(points) == 0:
-        return cluster_stats(points, gap, wrap)
-    pts, starts, counts = _cluster_starts(points, gap, wrap)
-    centroids, ext = _centroids_extents(pts, starts, counts)
-    ox, oy = float(origin[0]), float(origin[1])
-    ux, uy = centroids[:, 0] - ox, centroids[:, 1] - oy
-    norm = np.hypot(ux, uy)
-    norm[norm < 1e-9] = 1e-9
-    ux, uy = ux / norm, uy / norm
-    owner = np.repeat(np.arange(len(counts)), counts)
-    depth = (pts[:, 0] - ox) * ux[owner] + (pts[:, 1] - oy) * uy[owner]
-    front = np.minimum.reduceat(depth, starts) + body_radius
-    centres = np.column_stack([ox + front * ux, oy + front * uy])
-    return counts, centres, ext
+    pts = np.ascontiguousarray(points, dtype=np.float64).reshape(-1, 2)
+    return _cluster_kernel(
+        pts, float(origin[0]), float(origin[1]), float(body_radius), float(gap), bool(wrap)
+    )
+
+
+@kernel
+def _cluster_kernel(pts, ox, oy, body_radius, gap, wrap):
+    """:func:`cluster_bodies` in two loops: split the ordered points where neighbours are more
+    than ``gap`` apart (with ``wrap``, a last cluster that reaches the first point continues
+    into it and comes first, as in :func:`cluster_points`), then per cluster its count,
+    bounding-box diagonal and centroid, moved ``body_radius`` behind its nearest return."""
+    n = pts.shape[0]
+    start = np.zeros(n, np.bool_)  # a cluster starts at this (original) index
+    ncut = 0
+    for q in range(1, n):
+        if math.hypot(pts[q, 0] - pts[q - 1, 0], pts[q, 1] - pts[q - 1, 1]) > gap:
+            start[q] = True
+            ncut += 1
+    shift = 0
+    if n:
+        start[0] = True
+        if (
+            wrap
+            and ncut
+            and math.hypot(pts[0, 0] - pts[n - 1, 0], pts[0, 1] - pts[n - 1, 1]) <= gap
+        ):
+            for q in range(n - 1, 0, -1):  # the last cluster's first point leads
+                if start[q]:
+                    shift = q
+                    break
+            start[0] = False
+    m = ncut + 1 - (shift > 0) if n else 0
+    counts = np.zeros(m, np.int64)
+    centres = np.zeros((m, 2))
+    extent = np.zeros(m)
+    first = np.zeros(m, np.int64)  # position in the rotated order
+    g = -1
+    x0 = x1 = y0 = y1 = sx = sy = 0.0
+    for t in range(n + 1):
+        q = (t + shift) % n if t < n else 0
+        if t == n or start[q]:
+            if g >= 0:  # close cluster g
+                centres[g, 0], centres[g, 1] = sx / counts[g], sy / counts[g]
+                extent[g] = math.hypot(x1 - x0, y1 - y0)
+            if t == n:
+                break
+            g += 1
+            first[g] = t
+            x0 = x1 = sx = pts[q, 0]
+            y0 = y1 = sy = pts[q, 1]
+            counts[g] = 1
+            continue
+        x, y = pts[q, 0], pts[q, 1]
+        counts[g] += 1
+        sx += x
+        sy += y
+        x0, x1 = min(x0, x), max(x1, x)
+        y0, y1 = min(y0, y), max(y1, y)
+    if body_radius > 0.0:
+        for g in range(m):
+            ux, uy = centres[g, 0] - ox, centres[g, 1] - oy
+            norm = max(math.hypot(ux, uy), 1e-9)
+            ux, uy = ux / norm, uy / norm
+            front = math.inf
+            for t in range(first[g], first[g] + counts[g]):
+                q = (t + shift) % n
+                front = min(front, (pts[q, 0] - ox) * ux + (pts[q, 1] - oy) * uy)
+            front += body_radius
+            centres[g, 0], centres[g, 1] = ox + front * ux, oy + front * uy
+    return counts, centres, extent
 
 
 _full_circle_cache: dict[int, tuple[np.ndarray, bool]] = {}
@@ -330,63 +357,73 @@ class _NearestCentre:
         return d, idx
 
 
-class _StaticRaster:
-    """The field's plants and stones on a CELL_M raster, for deciding most returns of the static
-    mask with three lookups and no search.
+@kernel
+def _mask_kernel(pts, has_origin, ox, oy, static_tol, tol_per_m, width, height, lo_x, lo_y,
+                 cell, table, cx, cy, radii, max_tol):  # fmt: skip
+    """The static mask of :meth:`PeopleTracker._static_mask` in one loop over the points.
 
-    Per cell, at its centre q: ``V`` the surface distance [m] of the nearest centre, ``E`` a lower
-    bound on every circle's surface distance, and ``S`` whether the nearest centre is the same
-    at every point of the cell (the second nearest is more than 2 ``slack`` farther; ``slack``,
-    half the cell diagonal, bounds |p - q|). For a point p in the cell and tolerance ``tol``:
-    ``S and V + slack <= tol`` means the nearest centre's rule holds at p, and ``E - slack > tol``
-    that it cannot; only points in neither case need the exact query, so the mask is unchanged.
-    Built once per field content (cached)."""
+    Per point (field frame [m]): its tolerance ``static_tol + tol_per_m * |p - origin|``; on
+    the fence when within it of a side; else on a plant or stone when its nearest centre among
+    the bucket cell's candidates (``table`` (nx, ny, k) indices into ``cx``, ``cy``, ``radii``;
+    ``len(cx)`` pads, from cells of size ``cell`` starting at ``lo``) is within
+    ``radii[i] + tol``. The table lists every centre within ``rmax + max_tol`` of a cell, so
+    that is the k-d tree's answer for any tolerance up to ``max_tol``; a point with a larger one
+    is returned in ``ask`` (mask False) for the caller to decide.
+    """
+    n = pts.shape[0]
+    nc = cx.shape[0]
+    nx, ny, kk = table.shape
+    inv = 1.0 / cell
+    mask = np.zeros(n, np.bool_)
+    ask = np.zeros(n, np.bool_)
+    for q in range(n):
+        x, y = pts[q, 0], pts[q, 1]
+        tol = static_tol
+        if has_origin:
+            tol = static_tol + tol_per_m * math.hypot(x - ox, y - oy)
+        if x < tol or y < tol or x > width - tol or y > height - tol:
+            mask[q] = True
+            continue
+        if not tol <= max_tol:
+            ask[q] = not math.isnan(tol)
+            continue
+        fi = np.floor((x - lo_x) * inv)
+        fj = np.floor((y - lo_y) * inv)
+        if not (fi >= 0.0 and fi < nx and fj >= 0.0 and fj < ny):
+            continue  # no centre within the table's bound (or NaN)
+        i, j = int(fi), int(fj)
+        best, bi = math.inf, -1
+        for k in range(kk):
+            c = table[i, j, k]
+            if c >= nc:
+                break  # padding: a cell's centres come first
+            d = math.hypot(x - cx[c], y - cy[c])
+            if d < best:
+                best, bi = d, c
+        if bi >= 0 and best <= radii[bi] + tol:
+            mask[q] = True
+    return mask, ask
 
-    CELL_M = 0.025
-    K = 5  # nearest centres per cell for E; the rest are bounded by the K-th distance - rmax
-    _cache: dict = {}
 
-    def __init__(self, centers: np.ndarray, radii: np.ndarray, width: float, height: float):
-        h = self.CELL_M
-        self.nx, self.ny = max(int(math.ceil(width / h)), 1), max(int(math.ceil(height / h)), 1)
-        self.slack = h * math.sqrt(0.5)
-        xs = (np.arange(self.nx) + 0.5) * h
-        ys = (np.arange(self.ny) + 0.5) * h
-        gx, gy = np.meshgrid(xs, ys, indexing="ij")
-        k = min(self.K, len(centers))
-        d, i = cKDTree(centers).query(np.column_stack([gx.ravel(), gy.ravel()]), k=k)
-        d, i = d.reshape(-1, k), i.reshape(-1, k)
-        surf = d - radii[i]
-        self.V = surf[:, 0].reshape(self.nx, self.ny).astype(np.float32)
-        e = surf.min(axis=1)
-        if len(centers) > k:  # circles beyond the K nearest are at least d_K - rmax away
-            e = np.minimum(e, d[:, -1] - float(radii.max()))
-        self.E = e.reshape(self.nx, self.ny).astype(np.float32)
-        stable = d[:, 1] - d[:, 0] > 2 * self.slack if k >= 2 else np.ones(len(d), bool)
-        self.S = stable.reshape(self.nx, self.ny)
-
-    @classmethod
-    def for_field(cls, centers: np.ndarray, radii: np.ndarray, width: float, height: float):
-        key = (float(width), float(height), centers.tobytes(), radii.tobytes())
-        r = cls._cache.get(key)
-        if r is None:
-            if len(cls._cache) >= 8:
-                cls._cache.pop(next(iter(cls._cache)))
-            r = cls._cache[key] = cls(centers, radii, width, height)
-        return r
-
-    def classify(self, pts: np.ndarray, tol: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(surely on a mapped circle, undecided) for each point (n, 2) [m] of the field."""
-        inv = 1.0 / self.CELL_M
-        with np.errstate(invalid="ignore"):
-            fi, fj = pts[:, 0] * inv, pts[:, 1] * inv
-            inside = (fi >= 0) & (fi < self.nx) & (fj >= 0) & (fj < self.ny)
-        i = np.where(inside, fi, 0).astype(np.intp)
-        j = np.where(inside, fj, 0).astype(np.intp)
-        V, E, S = self.V[i, j], self.E[i, j], self.S[i, j]
-        sure = inside & S & (V + self.slack <= tol)
-        never = inside & (E - self.slack > tol)
-        return sure, ~(sure | never)
+@kernel
+def _world_kernel(points, ranges, valid, free, px, py, c, s, max_range):
+    """The returns ``points`` (robot frame; one per beam that is valid and not free, in beam
+    order) whose beam range is finite and at most ``max_range``, rotated by (``c``, ``s``) and
+    moved by (``px``, ``py``) into the pose's frame."""
+    out = np.empty((points.shape[0], 2))
+    k = 0
+    m = 0
+    for b in range(ranges.shape[0]):
+        if not valid[b] or free[b]:
+            continue
+        r = ranges[b]
+        if math.isfinite(r) and r <= max_range:
+            x, y = points[k, 0], points[k, 1]
+            out[m, 0] = px + c * x - s * y
+            out[m, 1] = py + s * x + c * y
+            m += 1
+        k += 1
+    return out[:m]
 
 
 class PeopleTracker:
@@ -445,7 +482,6 @@ class PeopleTracker:
         self.resets = 0
         self._tree = None
         self._grid: _NearestCentre | None = None
-        self._raster: _StaticRaster | None = None
         if field is not None:
             centers, radii = field.static_circles()
             if len(centers):
@@ -457,24 +493,26 @@ class PeopleTracker:
                 self._grid = _NearestCentre(
                     centers, base, base + STATIC_TOL_PER_M * MAX_RANGE_M + 1e-6
                 )
-                self._raster = _StaticRaster.for_field(
-                    np.asarray(centers, dtype=np.float64),
-                    np.asarray(radii, dtype=np.float64),
-                    field.width,
-                    field.height,
-                )
+                self._table_bound = self._grid._bounds[-1]
+                self._table = self._grid._table(self._table_bound)
+                self._cx = np.ascontiguousarray(self._grid.centers[:, 0])
+                self._cy = np.ascontiguousarray(self._grid.centers[:, 1])
+                self._radii64 = np.ascontiguousarray(radii, dtype=np.float64)
+
+        # Compile (or load) the kernels now, not on the control loop's first scan.
+        warm = Scan(Header(0.0), -math.pi, math.pi, 2 * math.pi / 8, 0.1, 3.5, np.full(8, 1.0))
+        self.detect(clean_scan(warm), Pose2D(1.0, 1.0, 0.0))
+        cluster_stats(np.zeros((0, 2)))
 
     # -- detection -------------------------------------------------------------------
     def _world_points(
         self, clean: CleanScan, pose: Pose2D
     ) -> tuple[np.ndarray, tuple[float, float]]:
         """The scan's returns within MAX_RANGE_M and the sensor's position, in the pose's frame."""
-        r = clean.ranges[clean.valid & ~clean.free]  # the beams of clean.points(), in order
-        p = clean.points()[np.isfinite(r) & (r <= MAX_RANGE_M)]  # robot frame
         c, s = math.cos(pose.yaw), math.sin(pose.yaw)
         ox, oy = clean.origin
-        pts = np.column_stack(
-            [pose.x + c * p[:, 0] - s * p[:, 1], pose.y + s * p[:, 0] + c * p[:, 1]]
+        pts = _world_kernel(
+            clean.points(), clean.ranges, clean.valid, clean.free, pose.x, pose.y, c, s, MAX_RANGE_M
         )
         return pts, (pose.x + c * ox - s * oy, pose.y + s * ox + c * oy)
 
@@ -482,32 +520,56 @@ class PeopleTracker:
         self, pts: np.ndarray, origin: tuple[float, float] | None = None
     ) -> np.ndarray:
         """True for points on a mapped plant, stone or the fence: within ``static_tol`` plus
-        STATIC_TOL_PER_M per metre of range from ``origin`` (the sensor), if given."""
-        mask = np.zeros(len(pts), dtype=bool)
+        STATIC_TOL_PER_M per metre of range from ``origin`` (the sensor), if given.
+
+        For a plant or stone the rule is the k-d tree's: the point's nearest mapped centre
+        ``i`` (within ``rmax + tol``) has ``d <= radii[i] + tol``. With a map it runs in one
+        compiled loop (:func:`_mask_kernel`) over the bucket grid's widest table; points whose
+        tolerance that table does not cover (none within MAX_RANGE_M) take the k-d tree."""
         if self.field is None or len(pts) == 0:
+            return np.zeros(len(pts), dtype=bool)
+        w, h = float(self.field.width), float(self.field.height)
+        if self._grid is not None:
+            lo, nx, ny, table = self._table
+            mask, ask = _mask_kernel(
+                np.ascontiguousarray(pts, dtype=np.float64),
+                origin is not None,
+                *(origin if origin is not None else (0.0, 0.0)),
+                self.static_tol,
+                STATIC_TOL_PER_M,
+                w,
+                h,
+                float(lo[0]),
+                float(lo[1]),
+                self._grid.CELL_M,
+                table,
+                self._cx,
+                self._cy,
+                self._radii64,
+                self._table_bound - self._rmax,
+            )
+            idx = np.flatnonzero(ask)
+            if len(idx):
+                tol = self.static_tol + STATIC_TOL_PER_M * np.hypot(
+                    pts[idx, 0] - origin[0], pts[idx, 1] - origin[1]
+                )
+                mask[idx] = self._exact_hits(pts[idx], tol)
             return mask
         tol = np.full(len(pts), self.static_tol)
         if origin is not None:
             tol = tol + STATIC_TOL_PER_M * np.hypot(pts[:, 0] - origin[0], pts[:, 1] - origin[1])
-        w, h = self.field.width, self.field.height
         x, y = pts[:, 0], pts[:, 1]
-        mask |= (x < tol) | (y < tol) | (x > w - tol) | (y > h - tol)
+        mask = (x < tol) | (y < tol) | (x > w - tol) | (y > h - tol)
         if self._tree is not None:
-            ask = ~mask
-            if self._raster is not None:
-                sure, undecided = self._raster.classify(pts, tol)
-                mask |= sure
-                ask &= undecided
-            idx = np.flatnonzero(ask)
+            idx = np.flatnonzero(~mask)
             if len(idx):
                 mask[idx] |= self._exact_hits(pts[idx], tol[idx])
         return mask
 
     def _exact_hits(self, pts: np.ndarray, tol: np.ndarray) -> np.ndarray:
-        """Nearest mapped centre within ``radius + tol`` of each point (the static-mask rule)."""
+        """Nearest mapped centre within ``radius + tol`` of each point (the static-mask rule),
+        by the k-d tree."""
         bound = self._rmax + float(tol.max())
-        if self._grid is not None and self._grid.covers(bound):
-            return self._grid.hits(pts, bound, self._radii, tol)
         d, i = self._tree.query(pts, k=1, distance_upper_bound=bound)
         hit = np.isfinite(d)
         out = np.zeros(len(pts), dtype=bool)

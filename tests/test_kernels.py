@@ -1,0 +1,47 @@
+"""The compiled kernels (numba) of the onboard loop: compiled at construction, never inside it."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import pytest
+
+CHECK = r"""
+import json
+from sim.sil import run_mission
+from ugv_stack.commands.demo import DEMO_START, load_demo_goals
+from ugv_stack.field import DEMO_FIELD, load_field
+from ugv_stack.perception import localise, tracker
+from ugv_stack.policy.onnx_runner import DEFAULT_MODEL, OnnxPolicy
+from ugv_stack.runtime import Runtime
+
+kernels = {
+    "match": localise._match_sums,
+    "mask": tracker._mask_kernel,
+    "world": tracker._world_kernel,
+    "cluster": tracker._cluster_kernel,
+}
+fm = load_field(DEMO_FIELD)
+policy = OnnxPolicy(DEFAULT_MODEL)
+Runtime(policy, fm)  # construction warms every kernel up
+before = {k: len(f.signatures) for k, f in kernels.items()}
+res = run_mission(fm, load_demo_goals(fm)[:1], policy, start=DEMO_START, seed=0)
+after = {k: len(f.signatures) for k, f in kernels.items()}
+print(json.dumps({"before": before, "after": after, "ticks": res.ticks}))
+"""
+
+
+@pytest.mark.slow
+def test_no_kernel_compiles_inside_the_control_loop():
+    """In a fresh process: a runtime's construction compiles (or loads) each kernel for the
+    argument types the loop gives it, and a mission on the demo field, with people, adds none
+    (a compilation inside the loop would cost a tick 0.1-2 s)."""
+    out = subprocess.run([sys.executable, "-c", CHECK], capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr[-2000:]
+    import json
+
+    got = json.loads(out.stdout.strip().splitlines()[-1])
+    assert got["ticks"] > 100
+    assert all(n >= 1 for n in got["before"].values()), got
+    assert got["after"] == got["before"], got
