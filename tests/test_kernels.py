@@ -12,7 +12,7 @@ import json
 from sim.sil import run_mission
 from ugv_stack.commands.demo import DEMO_START, load_demo_goals
 from ugv_stack.field import DEMO_FIELD, load_field
-from ugv_stack.perception import localise, tracker
+from ugv_stack.perception import localise, scan, tracker
 from ugv_stack.policy.onnx_runner import DEFAULT_MODEL, OnnxPolicy
 from ugv_stack.runtime import Runtime
 
@@ -21,6 +21,8 @@ kernels = {
     "mask": tracker._mask_kernel,
     "world": tracker._world_kernel,
     "cluster": tracker._cluster_kernel,
+    "clean": scan._clean_kernel,
+    "sectors": scan._sector_kernel,
 }
 fm = load_field(DEMO_FIELD)
 policy = OnnxPolicy(DEFAULT_MODEL)

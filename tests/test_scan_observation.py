@@ -171,3 +171,57 @@ def test_cached_geometry_tables_give_the_uncached_result():
                 np.isfinite(ref_min), np.minimum(ref_min, clean.range_max), clean.range_max
             )
             assert np.array_equal(a.minima, expect)
+
+
+def _numpy_clean(r, rmin, rmax, self_radius, far_limit):
+    """The scan cleaning written with numpy (the implementation before the compiled kernel)."""
+    with np.errstate(invalid="ignore"):
+        finite = np.isfinite(r)
+        free = np.isposinf(r) | (finite & (r > rmax) & (r <= far_limit))
+        too_close = np.isneginf(r)
+        in_range = finite & (r > 0) & (r >= max(rmin, self_radius)) & (r <= rmax)
+    out = np.where(in_range, r, np.nan)
+    out[free] = rmax
+    out[too_close] = max(rmin, 0.0)
+    return out, in_range | free | too_close, free & ~in_range
+
+
+@pytest.mark.parametrize("far_is_free", [False, True])
+def test_compiled_cleaning_and_sectors_equal_the_numpy_reference(far_is_free):
+    """Random scans with every kind of bad beam (NaN, +-inf, 0, negative, below range_min,
+    inside the body, beyond range_max and beyond a max_range cap), float32 and read-only
+    ranges included: the same ranges, validity and free flags to the bit, and the same sector
+    minima and invalid fractions as a numpy reference."""
+    rng = np.random.default_rng(1)
+    for trial in range(60):
+        n = int(rng.integers(1, 800))
+        r = rng.uniform(-0.5, 14.0, n)
+        for v in (np.nan, np.inf, -np.inf, 0.0, 0.03, 0.1):
+            r[rng.random(n) < 0.05] = v
+        if trial % 3 == 0:
+            r = r.astype(np.float32)
+        if trial % 4 == 0:
+            r.flags.writeable = False
+        rmax, cap = float(rng.choice([3.5, 8.0, 12.0])), [None, 5.0][trial % 2]
+        scan = _scan(r, float(rng.uniform(-4, 4)), float(rng.choice([1, -1]) * 2 * math.pi / n))
+        scan = Scan(
+            scan.header, scan.angle_min, scan.angle_max, scan.angle_increment, 0.12, rmax, r
+        )
+        clean = clean_scan(scan, max_range=cap, far_is_free=far_is_free)
+        r64 = np.asarray(r, dtype=np.float64)
+        out, valid, free = _numpy_clean(
+            r64, 0.12, min(rmax, cap or rmax), 0.06, np.inf if far_is_free else rmax
+        )
+        assert np.array_equal(clean.ranges, out, equal_nan=True)
+        assert np.array_equal(clean.valid, valid) and np.array_equal(clean.free, free)
+        for ns, fov in ((40, 2 * math.pi), (24, math.radians(270)), (5, 0.5)):
+            sec = scan_sectors(clean, ns, fov)
+            k = np.floor((clean.angles + fov / 2) / (fov / ns)).astype(int)
+            if fov >= 2 * math.pi - 1e-9:
+                k %= ns
+            inside = (k >= 0) & (k < ns)
+            counts = np.bincount(k[inside], minlength=ns)
+            bad = np.bincount(k[inside], weights=(~clean.valid[inside]).astype(float), minlength=ns)
+            frac = np.where(counts > 0, bad / np.maximum(counts, 1), 1.0)
+            assert np.array_equal(sec.invalid_fraction, frac)
+            assert np.array_equal(sec.unknown, frac > 0.5)

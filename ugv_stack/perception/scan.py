@@ -18,7 +18,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ugv_stack.messages import Scan
+from ugv_stack.jit import kernel
+from ugv_stack.messages import Header, Scan
 
 SELF_RADIUS_M = 0.06  # returns closer than this to the LiDAR are the robot itself [m]
 UNKNOWN_FRACTION = 0.5  # a sector with more invalid beams than this is unknown
@@ -69,7 +70,6 @@ class Sectors:
 
 _CACHE_SIZE = 8  # scan geometries remembered (one per LiDAR / yaw offset in practice)
 _angle_cache: dict[tuple[int, float, float, float], np.ndarray] = {}
-_sector_cache: dict[tuple[int, int, float], tuple] = {}
 
 
 def beam_angles(n: int, angle_min: float, angle_increment: float, yaw_offset: float = 0.0):
@@ -107,7 +107,7 @@ def clean_scan(
     returns with range_max 12 m); off by default, as REP-117 says they are invalid.
     The returned ``angles`` array is cached per scan geometry (shared, read-only).
     """
-    r = np.asarray(scan.ranges, dtype=np.float64)
+    r = np.array(scan.ranges, dtype=np.float64).reshape(-1)  # a copy: contiguous, writable
     n = len(r)
     rmin = float(scan.range_min) if math.isfinite(scan.range_min) else 0.0
     rmax = float(scan.range_max) if math.isfinite(scan.range_max) and scan.range_max > 0 else 3.5
@@ -120,44 +120,41 @@ def clean_scan(
         )
     angles = beam_angles(n, scan.angle_min, scan.angle_increment, yaw_offset)
     far_limit = np.inf if far_is_free else float(scan.range_max)
-    with np.errstate(invalid="ignore"):
-        finite = np.isfinite(r)
-        free = np.isposinf(r) | (finite & (r > rmax) & (r <= far_limit))
-        too_close = np.isneginf(r)
-        in_range = finite & (r > 0) & (r >= max(rmin, self_radius)) & (r <= rmax)
-    out = np.where(in_range, r, np.nan)
-    out[free] = rmax
-    out[too_close] = max(rmin, 0.0)
-    valid = in_range | free | too_close
+    out, valid, free = _clean_kernel(r, max(rmin, self_radius), rmax, far_limit, max(rmin, 0.0))
     origin = (float(origin[0]), float(origin[1]))
-    return CleanScan(angles, out, valid, free & ~in_range, rmax, scan.header.stamp, origin)
+    return CleanScan(angles, out, valid, free, rmax, scan.header.stamp, origin)
 
 
-def _sector_bins(angles: np.ndarray, n_sectors: int, fov: float) -> tuple:
-    """Per-geometry sector binning of ``angles``, cached for the shared angle tables:
-    (beams inside the fov, their order sorted by sector, segment starts, sectors present,
-    beam count per sector)."""
-    key = (id(angles), n_sectors, float(fov))
-    hit = _sector_cache.get(key)
-    if hit is not None and hit[0] is angles:
-        return hit[1]
-    width = fov / n_sectors
-    k = np.floor((angles + fov / 2) / width).astype(np.int64)
-    if fov >= 2 * math.pi - 1e-9:
-        k %= n_sectors
-    inside = (k >= 0) & (k < n_sectors)
-    idx = np.flatnonzero(inside)
-    order = idx[np.argsort(k[idx], kind="stable")]
-    ks = k[order]
-    starts = np.flatnonzero(np.r_[True, ks[1:] != ks[:-1]]) if len(ks) else np.zeros(0, int)
-    present = ks[starts]
-    counts = np.bincount(ks, minlength=n_sectors)
-    bins = (order, starts, present, counts)
-    if not angles.flags.writeable:  # a shared table from beam_angles: worth keeping
-        if len(_sector_cache) >= _CACHE_SIZE:
-            _sector_cache.clear()
-        _sector_cache[key] = (angles, bins)
-    return bins
+@kernel
+def _clean_kernel(r, lo, rmax, far_limit, close_value):
+    """Per beam of ``r`` [m]: in range ``[lo, rmax]`` (and > 0) keeps its range; +inf, or a
+    finite range in ``(rmax, far_limit]``, is free (``rmax``); -inf is too close
+    (``close_value``); anything else (NaN, 0, out of range) is invalid (NaN). Returns
+    (ranges, valid, free)."""
+    n = r.shape[0]
+    out = np.empty(n)
+    valid = np.zeros(n, np.bool_)
+    free = np.zeros(n, np.bool_)
+    for i in range(n):
+        x = r[i]
+        if math.isfinite(x):
+            if x > 0.0 and x >= lo and x <= rmax:
+                out[i] = x
+                valid[i] = True
+            elif x > rmax and x <= far_limit:
+                out[i] = rmax
+                valid[i] = free[i] = True
+            else:
+                out[i] = math.nan
+        elif x > 0.0:  # +inf
+            out[i] = rmax
+            valid[i] = free[i] = True
+        elif x < 0.0:  # -inf
+            out[i] = close_value
+            valid[i] = True
+        else:
+            out[i] = math.nan
+    return out, valid, free
 
 
 def scan_sectors(
@@ -169,22 +166,55 @@ def scan_sectors(
     """Reduce a cleaned scan to ``n_sectors`` minima over ``fov`` [rad] centred on the front."""
     width = fov / n_sectors
     centers = -fov / 2 + width * (np.arange(n_sectors) + 0.5)
-    minima = np.full(n_sectors, clean.range_max)
-    invalid_fraction = np.ones(n_sectors)
-    if len(clean.angles):
-        order, starts, present, counts = _sector_bins(clean.angles, n_sectors, fov)
-        if len(order):
-            v = clean.valid[order]
-            bad = np.zeros(n_sectors)
-            bad[present] = np.add.reduceat((~v).astype(float), starts)
-            with np.errstate(invalid="ignore", divide="ignore"):
-                invalid_fraction = np.where(counts > 0, bad / np.maximum(counts, 1), 1.0)
-            vals = np.where(v, clean.ranges[order], np.inf)
-            mins = np.full(n_sectors, np.inf)
-            mins[present] = np.minimum.reduceat(vals, starts)
-            minima = np.where(np.isfinite(mins), np.minimum(mins, clean.range_max), clean.range_max)
+    minima, invalid_fraction = _sector_kernel(
+        clean.angles,
+        clean.ranges,
+        clean.valid,
+        n_sectors,
+        float(fov),
+        width,
+        fov >= 2 * math.pi - 1e-9,
+        float(clean.range_max),
+    )
     unknown = invalid_fraction > unknown_fraction
     return Sectors(minima, invalid_fraction, unknown, centers, clean.range_max)
+
+
+@kernel
+def _sector_kernel(angles, ranges, valid, n, fov, width, full, range_max):
+    """Per sector of :func:`scan_sectors`: the smallest valid range (at most ``range_max``;
+    ``range_max`` where none) and the share of invalid beams (1 where no beam falls in it).
+    Beam ``i`` falls in sector ``floor((angles[i] + fov / 2) / width)``, modulo ``n`` when the
+    sectors cover the full circle (``full``); beams outside the fov count nowhere."""
+    mins = np.full(n, np.inf)
+    bad = np.zeros(n)
+    counts = np.zeros(n, np.int64)
+    for i in range(angles.shape[0]):
+        k = int(np.floor((angles[i] + fov / 2) / width))
+        if full:
+            k %= n
+        if k < 0 or k >= n:
+            continue
+        counts[k] += 1
+        if valid[i]:
+            if ranges[i] < mins[k]:
+                mins[k] = ranges[i]
+        else:
+            bad[k] += 1.0
+    minima = np.empty(n)
+    frac = np.empty(n)
+    for k in range(n):
+        minima[k] = min(mins[k], range_max) if math.isfinite(mins[k]) else range_max
+        frac[k] = bad[k] / max(counts[k], 1) if counts[k] > 0 else 1.0
+    return minima, frac
+
+
+def warm_up() -> CleanScan:
+    """Compile (or load) this module's kernels now (for the argument types a scan gives them),
+    not on a control loop's first scan; returns the small cleaned scan it used."""
+    clean = clean_scan(Scan(Header(0.0), -math.pi, math.pi, math.pi / 4, 0.1, 3.5, np.ones(8)))
+    scan_sectors(clean, 8)
+    return clean
 
 
 class SectorMedian:

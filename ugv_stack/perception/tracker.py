@@ -39,9 +39,10 @@ from scipy.spatial import cKDTree
 
 from ugv_stack.field import PERSON_RADIUS_M, FieldMap
 from ugv_stack.jit import kernel
-from ugv_stack.messages import Header, Pose2D, Scan
+from ugv_stack.messages import Pose2D
 from ugv_stack.perception.ekf import small_inv
-from ugv_stack.perception.scan import CleanScan, clean_scan
+from ugv_stack.perception.scan import CleanScan
+from ugv_stack.perception.scan import warm_up as scan_warm_up
 
 CLUSTER_GAP_M = 0.25  # neighbouring returns closer than this belong to one object [m]
 MIN_POINTS = 3  # a cluster needs this many returns
@@ -500,8 +501,7 @@ class PeopleTracker:
                 self._radii64 = np.ascontiguousarray(radii, dtype=np.float64)
 
         # Compile (or load) the kernels now, not on the control loop's first scan.
-        warm = Scan(Header(0.0), -math.pi, math.pi, 2 * math.pi / 8, 0.1, 3.5, np.full(8, 1.0))
-        self.detect(clean_scan(warm), Pose2D(1.0, 1.0, 0.0))
+        self.detect(scan_warm_up(), Pose2D(1.0, 1.0, 0.0))
         cluster_stats(np.zeros((0, 2)))
 
     # -- detection -------------------------------------------------------------------
