@@ -15,6 +15,7 @@ from ugv_stack.field import DEMO_FIELD, load_field
 from ugv_stack.perception import localise, scan, tracker
 from ugv_stack.policy.onnx_runner import DEFAULT_MODEL, OnnxPolicy
 from ugv_stack.runtime import Runtime
+from ugv_stack.safety import geometry
 
 kernels = {
     "match": localise._match_sums,
@@ -23,6 +24,11 @@ kernels = {
     "cluster": tracker._cluster_kernel,
     "clean": scan._clean_kernel,
     "sectors": scan._sector_kernel,
+    "distance": geometry._distance_kernel,
+    "gaps": geometry._gaps_kernel,
+    "sweep": geometry._sweep_kernel,
+    "ladder": geometry._ladder_kernel,
+    "arc": geometry._arc_poses_kernel,
 }
 fm = load_field(DEMO_FIELD)
 policy = OnnxPolicy(DEFAULT_MODEL)

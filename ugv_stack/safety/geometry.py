@@ -2,7 +2,7 @@
 
 Frames: poses are (x [m], y [m], yaw [rad]) in whatever planar frame the caller uses (robot
 frame for scan checks, field frame for plant checks); yaw counter-clockwise from +x (REP-103).
-All functions are pure and vectorised with numpy.
+All functions are pure; the distance and gap loops are compiled kernels (numba).
 
 Unicycle motion under a constant twist (v [m/s], w [rad/s]) from (x0, y0, th0), exact::
 
@@ -17,6 +17,8 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+
+from ugv_stack.jit import kernel
 
 BURGER_RADIUS_M = 0.105  # TurtleBot3 Burger circle footprint (Nav2 uses 0.10) [m]
 BURGER_LENGTH_M = 0.140  # footprint box length along x [m]
@@ -66,20 +68,163 @@ class Footprint:
         Negative means overlap. For the box the gap is exact outside the box and a lower bound
         inside it.
         """
-        poses = np.asarray(poses, dtype=np.float64).reshape(-1, 3)
-        centers = np.asarray(centers, dtype=np.float64).reshape(-1, 2)
-        dx = centers[None, :, 0] - poses[:, None, 0]
-        dy = centers[None, :, 1] - poses[:, None, 1]
-        if self.kind == "circle":
-            return np.hypot(dx, dy) - self.radius - radii
-        c, s = np.cos(poses[:, 2])[:, None], np.sin(poses[:, 2])[:, None]
-        lx = c * dx + s * dy - self.x_offset
-        ly = -s * dx + c * dy
-        qx = np.abs(lx) - self.length / 2
-        qy = np.abs(ly) - self.width / 2
-        outside = np.hypot(np.maximum(qx, 0.0), np.maximum(qy, 0.0))
-        inside = np.minimum(np.maximum(qx, qy), 0.0)
-        return outside + inside - radii
+        poses = np.ascontiguousarray(poses, dtype=np.float64).reshape(-1, 3)
+        centers = np.ascontiguousarray(centers, dtype=np.float64).reshape(-1, 2)
+        radii = np.asarray(radii, dtype=np.float64)
+        if radii.ndim == 0:
+            radii = np.full(len(centers), float(radii))
+        return _distance_kernel(
+            poses, centers, np.ascontiguousarray(radii).reshape(len(centers)), *self.params
+        )
+
+    @property
+    def params(self) -> tuple[bool, float, float, float, float]:
+        """The outline as the compiled kernels take it: (is a box, radius, half length, half
+        width, box centre x offset) [m]."""
+        return (self.kind == "box", self.radius, self.length / 2, self.width / 2, self.x_offset)
+
+
+@kernel
+def _gap(px, py, c, s, x, y, box, radius, half_length, half_width, x_offset):
+    """Signed gap [m] between the footprint at (px, py) heading (cos, sin) = (c, s) and the
+    point (x, y)."""
+    dx, dy = x - px, y - py
+    if not box:
+        return math.hypot(dx, dy) - radius
+    lx = c * dx + s * dy - x_offset
+    ly = -s * dx + c * dy
+    qx = abs(lx) - half_length
+    qy = abs(ly) - half_width
+    return math.hypot(max(qx, 0.0), max(qy, 0.0)) + min(max(qx, qy), 0.0)
+
+
+@kernel
+def _distance_kernel(poses, centers, radii, box, radius, half_length, half_width, x_offset):
+    """:meth:`Footprint.distance` as a loop: (K, M) signed gaps [m] between the footprint at
+    each pose (x, y, yaw) and each circle."""
+    out = np.empty((poses.shape[0], centers.shape[0]))
+    for k in range(poses.shape[0]):
+        px, py = poses[k, 0], poses[k, 1]
+        c, s = math.cos(poses[k, 2]), math.sin(poses[k, 2])
+        for m in range(centers.shape[0]):
+            g = _gap(px, py, c, s, centers[m, 0], centers[m, 1], box, radius, half_length,
+                     half_width, x_offset)  # fmt: skip
+            out[k, m] = g - radii[m]
+    return out
+
+
+def sweep_contacts(
+    fp: Footprint,
+    poses: np.ndarray,
+    points: np.ndarray,
+    margin: float,
+    arc_s: np.ndarray,
+    times: np.ndarray,
+    k: int,
+) -> tuple[np.ndarray, int, float, float]:
+    """Which of ``points`` (N, 2) the footprint (grown by ``margin`` [m]) sweeps into along
+    ``poses`` (K, 3), the first of which is the current pose: a point is hit at step ``k >= 1``
+    when its gap is below 0 and below its gap at step 0 (what the robot already overlaps does
+    not stop it moving away). Returns (hit (N,), number hit, and the ``k``-th smallest (from 0)
+    over the hit points of the arc length ``arc_s`` [m] and the time ``times`` [s] of their
+    first hit; inf when fewer than ``k + 1`` are hit)."""
+    return _sweep_kernel(
+        np.ascontiguousarray(poses, dtype=np.float64),
+        np.ascontiguousarray(points, dtype=np.float64).reshape(-1, 2),
+        float(margin),
+        np.ascontiguousarray(arc_s, dtype=np.float64),
+        np.ascontiguousarray(times, dtype=np.float64),
+        int(k),
+        *fp.params,
+    )
+
+
+@kernel
+def _sweep_kernel(poses, pts, margin, arc_s, times, kth, box, radius, half_length, half_width,
+                  x_offset):  # fmt: skip
+    n = pts.shape[0]
+    hit = np.zeros(n, np.bool_)
+    first_s = np.full(n, np.inf)
+    first_t = np.full(n, np.inf)
+    c0, s0 = math.cos(poses[0, 2]), math.sin(poses[0, 2])
+    d0 = np.empty(n)
+    for i in range(n):
+        d0[i] = _gap(poses[0, 0], poses[0, 1], c0, s0, pts[i, 0], pts[i, 1], box, radius,
+                     half_length, half_width, x_offset) - margin  # fmt: skip
+    for k in range(1, poses.shape[0]):
+        c, s = math.cos(poses[k, 2]), math.sin(poses[k, 2])
+        for i in range(n):
+            if hit[i]:
+                continue  # its first hit is known (steps run forward)
+            d = _gap(poses[k, 0], poses[k, 1], c, s, pts[i, 0], pts[i, 1], box, radius,
+                     half_length, half_width, x_offset) - margin  # fmt: skip
+            if d < 0.0 and d < d0[i] - 1e-9:
+                hit[i] = True
+                first_s[i] = arc_s[k]
+                first_t[i] = times[k]
+    nhit = int(hit.sum())
+    if nhit <= kth:
+        return hit, nhit, math.inf, math.inf
+    return hit, nhit, np.sort(first_s)[kth], np.sort(first_t)[kth]
+
+
+def ladder_clearance(
+    fp: Footprint,
+    poses: np.ndarray,
+    levels: int,
+    steps: int,
+    centers: np.ndarray,
+    radii: np.ndarray,
+    clearance: float,
+) -> tuple[int, int]:
+    """The crop rule's sweep: ``poses`` (1 + levels * steps, 3) are the start pose and then,
+    per speed level (the full command first), ``steps`` poses along the commanded arc. A level
+    is bad when at one of its poses the footprint comes within ``clearance`` [m] of a circle
+    (``centers`` (M, 2), ``radii`` (M,)) and closer than it starts. Returns (-2, -1) when the
+    full command is not bad (the other levels are not looked at); else the first good level
+    (-1 if none) and the first circle that makes the full command bad."""
+    return _ladder_kernel(
+        np.ascontiguousarray(poses, dtype=np.float64),
+        int(levels),
+        int(steps),
+        np.ascontiguousarray(centers, dtype=np.float64).reshape(-1, 2),
+        np.ascontiguousarray(radii, dtype=np.float64),
+        float(clearance),
+        *fp.params,
+    )
+
+
+@kernel
+def _ladder_kernel(poses, levels, steps, centers, radii, clearance, box, radius, half_length,
+                   half_width, x_offset):  # fmt: skip
+    m = centers.shape[0]
+    d0 = np.empty(m)
+    c0, s0 = math.cos(poses[0, 2]), math.sin(poses[0, 2])
+    for j in range(m):
+        d0[j] = _gap(poses[0, 0], poses[0, 1], c0, s0, centers[j, 0], centers[j, 1], box,
+                     radius, half_length, half_width, x_offset) - radii[j]  # fmt: skip
+    first_bad = -1
+    for lv in range(levels):
+        bad = False
+        for k in range(1 + lv * steps, 1 + (lv + 1) * steps):
+            c, s = math.cos(poses[k, 2]), math.sin(poses[k, 2])
+            for j in range(m):
+                if lv == 0 and first_bad >= 0 and j >= first_bad:
+                    continue  # the full command's first bad circle can only get smaller
+                d = _gap(poses[k, 0], poses[k, 1], c, s, centers[j, 0], centers[j, 1], box,
+                         radius, half_length, half_width, x_offset) - radii[j]  # fmt: skip
+                if d < clearance and d < d0[j] - 1e-9:
+                    bad = True
+                    if lv > 0:
+                        break
+                    first_bad = j
+            if bad and lv > 0:
+                break
+        if lv == 0 and not bad:
+            return -2, -1
+        if lv > 0 and not bad:
+            return lv, first_bad
+    return -1, first_bad
 
 
 def arc_poses(
@@ -87,18 +232,25 @@ def arc_poses(
 ) -> np.ndarray:
     """Poses (K, 3) reached at ``times`` [s] (K,) under the constant twist (v, w), exactly."""
     x0, y0, th0 = (float(p) for p in pose)
-    t = np.asarray(times, dtype=np.float64)
-    out = np.empty((len(t), 3))
-    th = out[:, 2]
-    np.multiply(t, w, out=th)
-    th += th0
-    if abs(w) < W_EPS:
-        out[:, 0] = x0 + v * math.cos(th0) * t
-        out[:, 1] = y0 + v * math.sin(th0) * t
-    else:
-        r = v / w
-        out[:, 0] = x0 + r * (np.sin(th) - math.sin(th0))
-        out[:, 1] = y0 - r * (np.cos(th) - math.cos(th0))
+    t = np.ascontiguousarray(times, dtype=np.float64).reshape(-1)
+    return _arc_poses_kernel(x0, y0, th0, float(v), float(w), t)
+
+
+@kernel
+def _arc_poses_kernel(x0, y0, th0, v, w, t):
+    out = np.empty((t.shape[0], 3))
+    straight = abs(w) < W_EPS
+    c0, s0 = math.cos(th0), math.sin(th0)
+    r = v / (1.0 if straight else w)
+    for k in range(t.shape[0]):
+        th = t[k] * w + th0
+        out[k, 2] = th
+        if straight:
+            out[k, 0] = x0 + v * c0 * t[k]
+            out[k, 1] = y0 + v * s0 * t[k]
+        else:
+            out[k, 0] = x0 + r * (math.sin(th) - s0)
+            out[k, 1] = y0 - r * (math.cos(th) - c0)
     return out
 
 
@@ -120,6 +272,53 @@ def arc_points(pose: tuple[float, float, float], cmds: np.ndarray, times: np.nda
     out[..., 1] = np.where(
         straight, y0 + v * math.sin(th0) * t, y0 - r * (np.cos(th) - math.cos(th0))
     )
+    return out
+
+
+def arc_gaps(
+    pose: tuple[float, float, float],
+    cmds: np.ndarray,
+    times: np.ndarray,
+    centres: np.ndarray,
+    reach: np.ndarray,
+) -> np.ndarray:
+    """(M, T) smallest gap [m] between the points that each constant twist of ``cmds`` (M, 2)
+    reaches from ``pose`` at ``times`` (K,) [s] (as :func:`arc_points`) and T moving circles:
+    ``centres`` (T, >= K, 2) [m] and radii ``reach`` (T, >= K) [m] at the same times (the first
+    K columns are used). A NaN gap counts as -inf (a malformed prediction fails closed)."""
+    x0, y0, th0 = (float(p) for p in pose)
+    return _gaps_kernel(
+        x0,
+        y0,
+        th0,
+        np.ascontiguousarray(cmds, dtype=np.float64).reshape(-1, 2),
+        np.ascontiguousarray(times, dtype=np.float64),
+        np.ascontiguousarray(centres, dtype=np.float64),
+        np.ascontiguousarray(reach, dtype=np.float64),
+    )
+
+
+@kernel
+def _gaps_kernel(x0, y0, th0, cmds, times, centres, reach):
+    c0, s0 = math.cos(th0), math.sin(th0)
+    out = np.full((cmds.shape[0], centres.shape[0]), np.inf)
+    for m in range(cmds.shape[0]):
+        v, w = cmds[m, 0], cmds[m, 1]
+        straight = abs(w) < W_EPS
+        r = v / (1.0 if straight else w)
+        for k in range(times.shape[0]):
+            t = times[k]
+            if straight:
+                x, y = x0 + v * c0 * t, y0 + v * s0 * t
+            else:
+                th = t * w + th0
+                x, y = x0 + r * (math.sin(th) - s0), y0 - r * (math.cos(th) - c0)
+            for j in range(centres.shape[0]):
+                g = math.hypot(x - centres[j, k, 0], y - centres[j, k, 1]) - reach[j, k]
+                if math.isnan(g):
+                    g = -math.inf
+                if g < out[m, j]:
+                    out[m, j] = g
     return out
 
 

@@ -73,10 +73,12 @@ from ugv_stack.messages import Pose2D, Twist
 from ugv_stack.perception.scan import CleanScan, Sectors, scan_sectors
 from ugv_stack.safety.geometry import (
     Footprint,
-    arc_points,
+    arc_gaps,
     arc_poses,
+    ladder_clearance,
     sample_times,
     stopping_distance,
+    sweep_contacts,
 )
 from ugv_stack.safety.types import PASS, Action, ActionType, Decision, Event, Rule
 from ugv_stack.safety.walkways import Walkways
@@ -336,6 +338,14 @@ class SafetySupervisor:
             self._ring = np.array(
                 [[hx, hy], [hx, 0], [hx, -hy], [0, -hy], [-hx, -hy], [-hx, 0], [-hx, hy], [0, hy]]
             ) + (fp.x_offset, 0.0)
+        # Compile (or load) the geometry kernels now, not in the control loop's first tick.
+        fp.distance(np.zeros((1, 3)), np.zeros((1, 2)), np.zeros(1))
+        poses = arc_poses((0.0, 0.0, 0.0), 0.1, 0.1, np.linspace(0.0, 1.0, 3))
+        sweep_contacts(fp, poses, np.ones((1, 2)), 0.0, np.zeros(3), np.zeros(3), 0)
+        ladder_clearance(fp, poses, 2, 1, np.ones((1, 2)), np.ones(1), 0.1)
+        arc_gaps(
+            (0.0, 0.0, 0.0), np.zeros((1, 2)), np.zeros(1), np.zeros((1, 1, 2)), np.ones((1, 1))
+        )
 
     # -- public ---------------------------------------------------------------------
     def decide(self, cmd: Twist | None, inputs: SafetyInputs | None, now: float) -> Decision:
@@ -534,16 +544,10 @@ class SafetySupervisor:
             pts = pts[r2 <= reach * reach]
         violated = False
         if len(pts):
-            D = fp.distance(poses, pts) - cfg.lateral_margin  # (K, N)
-            contact = (D < 0.0) & (D < D[:1] - 1e-9)
-            contact[0] = False
-            hit = contact.any(axis=0)
-            if np.count_nonzero(hit) >= cfg.min_points:
-                first = np.where(contact[:, hit], arc_s[:, None], np.inf).min(axis=0)
-                first_t = np.where(contact[:, hit], times[:, None], np.inf).min(axis=0)
-                k = cfg.min_points - 1
-                s_hit = float(np.partition(first, k)[k])
-                t_hit = float(np.partition(first_t, k)[k])
+            hit, nhit, s_hit, t_hit = sweep_contacts(
+                fp, poses, pts, cfg.lateral_margin, arc_s, times, cfg.min_points - 1
+            )
+            if nhit >= cfg.min_points:
                 if not moving_v or s_hit <= S:
                     # Stop either way; only returns the map does not explain arm the hold.
                     violated = not self._all_mapped(pts[hit], pose)
@@ -667,19 +671,12 @@ class SafetySupervisor:
         # A scaled twist (a v, a w) runs the same arc: its pose at t is the full twist's at a t.
         # The full command first (the usual answer: it keeps clear); the ladder only if not.
         nl, nk = self._ladder_times_shape
-        t = self._ladder_times
-        Dall = self.footprint.distance(arc_poses(p0, v, w, t[: 1 + nk]), centers, radii)
-        d0 = Dall[0]  # first row: t = 0, the start pose
-        if not ((Dall[1:] < cfg.plant_clearance) & (Dall[1:] < d0[None, :] - 1e-9)).any():
+        poses = arc_poses(p0, v, w, self._ladder_times)
+        i, j = ladder_clearance(self.footprint, poses, nl, nk, centers, radii, cfg.plant_clearance)
+        if i == -2:
             return []
-        rest = self.footprint.distance(arc_poses(p0, v, w, t[1 + nk :]), centers, radii)
-        D = np.concatenate([Dall[1:], rest]).reshape(nl, nk, -1)
-        bad = (D < cfg.plant_clearance) & (D < d0[None, None, :] - 1e-9)
-        ok = ~bad.any(axis=(1, 2))
-        j = int(np.argmax(bad[0].any(axis=0)))
         name = self._obstacle_name(idx[j])
-        if ok.any():
-            i = int(np.argmax(ok))
+        if i >= 0:
             scale = float(self._ladder[i])
             return [
                 Action(ActionType.LIMIT, scale, Rule.CROP, f"{name} on the path: speed x{scale:g}")
@@ -757,11 +754,7 @@ class SafetySupervisor:
         configured one) for each command of ``cmds`` (M, 2); NaN counts as -inf."""
         h = self.config.horizon if horizon is None else float(horizon)
         k = self.steps(pred, h)
-        xy = arc_points((pose.x, pose.y, pose.yaw), cmds, pred.times[:k])  # (M, K, 2)
-        q = pred.q[:, :k]  # (T, K, 2)
-        dist = np.hypot(xy[:, None, :, 0] - q[None, ..., 0], xy[:, None, :, 1] - q[None, ..., 1])
-        gap = dist - pred.reach[None, :, :k]  # (M, T, K)
-        return np.where(np.isnan(gap), -np.inf, gap).min(axis=2)
+        return arc_gaps((pose.x, pose.y, pose.yaw), cmds, pred.times[:k], pred.q, pred.reach)
 
     def gap_from(
         self, pred, v: float, w: float, pose: Pose2D, horizon: float | None = None
