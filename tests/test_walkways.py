@@ -74,3 +74,49 @@ def test_supervisor_stops_for_a_walker_who_turns_at_the_robot():
     g_aware, _ = aware.person_gap(0.0, 0.0, pose, person, 0.0, horizon=3.0)
     assert g_plain > 0.3  # constant velocity: she walks on east, well clear
     assert g_aware < 0.0  # along her walk: she reaches the robot within 3 s
+
+
+def _numpy_follow(w: Walkways, p, v, dt):
+    """Walkways.follow written with numpy (its form before the compiled kernel)."""
+    vx, vy = float(v[0]), float(v[1])
+    speed = float(np.hypot(vx, vy))
+    if speed < w.min_speed or not len(w._len):
+        return None
+    rx, ry = float(p[0]) - w._a[:, 0], float(p[1]) - w._a[:, 1]
+    s = np.minimum(np.maximum(rx * w._d[:, 0] + ry * w._d[:, 1], 0.0), w._len)
+    ox, oy = rx - s * w._d[:, 0], ry - s * w._d[:, 1]
+    ok = (ox * ox + oy * oy <= w.snap_m**2) & (
+        w._d[:, 0] * vx + w._d[:, 1] * vy >= w.min_cos * speed
+    )
+    dist = np.where(ok, ox * ox + oy * oy, np.inf)
+    j = int(np.argmin(dist))
+    if not np.isfinite(dist[j]):
+        return None
+    k = int(w._path[j])
+    cum = w._cums[k]
+    pos = (float(w._s0[j]) + float(s[j]) + speed * dt) % cum[-1]
+    i = np.clip(np.searchsorted(cum, pos, side="right") - 1, 0, len(cum) - 2) + int(w._first[k])
+    return w._a[i] + (pos - w._s0[i])[:, None] * w._d[i]
+
+
+def test_compiled_follow_equals_the_numpy_form():
+    """Random tracks near and far from three walks (a loop, a walk there and back, a walk with
+    a repeated waypoint): the same match and the same positions as the numpy form."""
+    paths = [
+        LOOP,
+        PersonPath(((1.0, 3.0), (6.0, 3.0), (6.0, 4.0)), 0.6, loop=False),
+        PersonPath(((2.0, 1.0), (2.0, 1.0), (2.0, 5.0)), 0.6, loop=True),
+    ]
+    w = Walkways(paths)
+    rng = np.random.default_rng(7)
+    dt = 0.1 * np.arange(0, 61)
+    matched = 0
+    for _ in range(400):
+        p = rng.uniform([0, 0], [8, 6])
+        v = rng.uniform(-1.2, 1.2, 2)
+        got, want = w.follow(p, v, dt), _numpy_follow(w, p, v, dt)
+        assert (got is None) == (want is None)
+        if got is not None:
+            matched += 1
+            np.testing.assert_allclose(got, want, rtol=0, atol=1e-12)
+    assert matched >= 20

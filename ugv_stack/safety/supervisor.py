@@ -69,6 +69,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from ugv_stack.field import FieldMap
+from ugv_stack.jit import kernel
 from ugv_stack.messages import Pose2D, Twist
 from ugv_stack.perception.scan import CleanScan, Sectors, scan_sectors
 from ugv_stack.safety.geometry import (
@@ -343,6 +344,10 @@ class SafetySupervisor:
         poses = arc_poses((0.0, 0.0, 0.0), 0.1, 0.1, np.linspace(0.0, 1.0, 3))
         sweep_contacts(fp, poses, np.ones((1, 2)), 0.0, np.zeros(3), np.zeros(3), 0)
         ladder_clearance(fp, poses, 2, 1, np.ones((1, 2)), np.ones(1), 0.1)
+        _predict_kernel(
+            np.zeros((1, 2)), np.zeros((1, 2)), np.eye(4)[None], np.zeros(1), self._times,
+            1.0, 0.25, 1.0, 0.3, 0.1,
+        )  # fmt: skip
         arc_gaps(
             (0.0, 0.0, 0.0), np.zeros((1, 2)), np.zeros(1), np.zeros((1, 1, 2)), np.ones((1, 1))
         )
@@ -723,21 +728,23 @@ class SafetySupervisor:
             P.append(Pi)
             lag.append(max(now - stamp, 0.0) if _finite(stamp) else 0.0)
         p, vel, P = np.array(p), np.array(vel), np.array(P)  # (T,2) (T,2) (T,4,4)
-        dt = t[None, :] + np.array(lag)[:, None]  # (T, K)
-        q = p[:, None, :] + dt[..., None] * vel[:, None, :]  # (T, K, 2)
-        # var_x + var_y >= max(var_x, var_y): a conservative position variance.
-        pp = P[:, 0, 0] + P[:, 1, 1]
-        pv = P[:, 0, 2] + P[:, 1, 3]
-        vv = P[:, 2, 2] + P[:, 3, 3]
-        var = pp[:, None] + 2 * dt * pv[:, None] + dt**2 * vv[:, None]
-        var = var + cfg.person_accel_std**2 * dt**4 / 2
-        var = np.where(np.isfinite(var), np.maximum(var, 0.0), np.inf)
-        reach = cfg.person_radius + cfg.person_sigma_k * np.minimum(
-            np.sqrt(var), cfg.max_person_sigma
+        lag = np.array(lag)
+        q, reach = _predict_kernel(
+            p,
+            vel,
+            P,
+            lag,
+            t,
+            cfg.person_accel_std,
+            cfg.person_radius,
+            cfg.person_sigma_k,
+            cfg.max_person_sigma,
+            self._rfp,
         )
-        reach = reach + self._rfp
         if self._walkways is not None:  # a second prediction along the mapped walkways
-            extra = [(i, self._walkways.follow(p[i], vel[i], dt[i])) for i in range(len(tracks))]
+            extra = [
+                (i, self._walkways.follow(p[i], vel[i], t + lag[i])) for i in range(len(tracks))
+            ]
             extra = [(i, qi) for i, qi in extra if qi is not None]
             if extra:
                 tracks = tracks + [tracks[i] for i, _ in extra]
@@ -925,3 +932,30 @@ class SafetySupervisor:
         self.rule_ticks[best.rule] += 1
         self.events += len(events)
         return Decision(twist, best.type, best.rule, best.reason, scale, tuple(actions), events)
+
+
+@kernel
+def _predict_kernel(p, vel, P, lag, t, accel_std, radius, sigma_k, max_sigma, rfp):
+    """Constant-velocity prediction of T tracks (positions ``p`` (T, 2) [m], velocities ``vel``
+    (T, 2) [m/s], covariances ``P`` (T, 4, 4) over (x, y, vx, vy), ages ``lag`` (T,) [s]) at
+    times ``t`` (K,) [s]: centres (T, K, 2) and reach (T, K) [m] = ``rfp`` (footprint) +
+    ``radius`` (body) + ``sigma_k`` sigma, sigma^2 = var_x + var_y (>= either: conservative)
+    propagated, plus white acceleration ``accel_std`` [m/s^2], capped at ``max_sigma`` [m]; a
+    non-finite variance gives the cap."""
+    n, k = p.shape[0], t.shape[0]
+    q = np.empty((n, k, 2))
+    reach = np.empty((n, k))
+    a2 = accel_std * accel_std
+    for i in range(n):
+        pp = P[i, 0, 0] + P[i, 1, 1]
+        pv = P[i, 0, 2] + P[i, 1, 3]
+        vv = P[i, 2, 2] + P[i, 3, 3]
+        for j in range(k):
+            dt = t[j] + lag[i]
+            q[i, j, 0] = p[i, 0] + dt * vel[i, 0]
+            q[i, j, 1] = p[i, 1] + dt * vel[i, 1]
+            d2 = dt * dt
+            var = pp + 2 * dt * pv + d2 * vv + a2 * (d2 * d2) / 2
+            var = max(var, 0.0) if math.isfinite(var) else math.inf
+            reach[i, j] = radius + sigma_k * min(math.sqrt(var), max_sigma) + rfp
+    return q, reach

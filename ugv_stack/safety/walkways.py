@@ -17,6 +17,7 @@ from collections.abc import Sequence
 import numpy as np
 
 from ugv_stack.field import PersonPath
+from ugv_stack.jit import kernel
 
 
 class Walkways:
@@ -57,6 +58,12 @@ class Walkways:
         self._cums = cums
         self._still = np.array(still, dtype=np.float64).reshape(-1, 2)
         self._first = np.concatenate([[0], np.cumsum([len(c) - 1 for c in cums])]).astype(np.intp)
+        # The walks' arc lengths end to end, for the compiled follow: walk k's are
+        # _cum_flat[_cum_off[k]:_cum_off[k + 1]].
+        self._cum_flat = np.concatenate(cums) if cums else np.zeros(0)
+        self._cum_off = np.concatenate([[0], np.cumsum([len(c) for c in cums])]).astype(np.intp)
+        if len(self._len):  # compile (or load) the kernel now, not in the control loop
+            self.follow(self._a[0], self._d[0], np.zeros(2))
 
     def __len__(self) -> int:
         return len(self._cums)
@@ -82,30 +89,63 @@ class Walkways:
     def follow(self, p: np.ndarray, v: np.ndarray, dt: np.ndarray) -> np.ndarray | None:
         """Positions (K, 2) [m] after ``dt`` (K,) [s] of a person at ``p`` [m] moving at ``v``
         [m/s] who walks the nearest matching walkway; None when none matches."""
-        vx, vy = float(v[0]), float(v[1])
-        speed = math.hypot(vx, vy)
-        if speed < self.min_speed or not len(self._len):
+        if not len(self._len):
             return None
-        rx, ry = float(p[0]) - self._a[:, 0], float(p[1]) - self._a[:, 1]
-        s = np.minimum(np.maximum(rx * self._d[:, 0] + ry * self._d[:, 1], 0.0), self._len)
-        ox, oy = rx - s * self._d[:, 0], ry - s * self._d[:, 1]
-        dist = np.where(
-            (ox * ox + oy * oy <= self.snap_m**2)
-            & ((self._d[:, 0] * vx + self._d[:, 1] * vy) >= self.min_cos * speed),
-            ox * ox + oy * oy,
-            np.inf,
+        ok, out = _follow_kernel(
+            float(p[0]),
+            float(p[1]),
+            float(v[0]),
+            float(v[1]),
+            np.ascontiguousarray(dt, dtype=np.float64).reshape(-1),
+            self._a,
+            self._d,
+            self._len,
+            self._s0,
+            self._path,
+            self._cum_flat,
+            self._cum_off,
+            self._first,
+            self.snap_m**2,
+            self.min_speed,
+            self.min_cos,
         )
-        j = int(np.argmin(dist))
-        if not math.isfinite(float(dist[j])):
-            return None
-        k = int(self._path[j])
-        cum = self._cums[k]
-        first = int(self._first[k])
-        pos = (float(self._s0[j]) + float(s[j]) + speed * np.asarray(dt, dtype=np.float64)) % cum[
-            -1
-        ]
-        i = (
-            np.minimum(np.maximum(np.searchsorted(cum, pos, side="right") - 1, 0), len(cum) - 2)
-            + first
-        )
-        return self._a[i] + (pos - self._s0[i])[:, None] * self._d[i]
+        return out if ok else None
+
+
+@kernel
+def _follow_kernel(px, py, vx, vy, dt, a, d, lens, s0, path, cum_flat, cum_off, first, snap2,
+                   min_speed, min_cos):  # fmt: skip
+    """:meth:`Walkways.follow` in one pass over the legs: the nearest leg (first of equals)
+    within ``sqrt(snap2)`` whose direction is within ``acos(min_cos)`` of the velocity, then
+    the walk from there at the current speed, round its corners (closed walks wrap; walks there
+    and back are stored out and back). Returns (matched, positions (K, 2))."""
+    out = np.empty((dt.shape[0], 2))
+    speed = math.hypot(vx, vy)
+    if speed < min_speed:
+        return False, out
+    best, jb, sb = math.inf, -1, 0.0
+    for j in range(lens.shape[0]):
+        rx, ry = px - a[j, 0], py - a[j, 1]
+        sj = min(max(rx * d[j, 0] + ry * d[j, 1], 0.0), lens[j])
+        ox, oy = rx - sj * d[j, 0], ry - sj * d[j, 1]
+        dd = ox * ox + oy * oy
+        if dd <= snap2 and d[j, 0] * vx + d[j, 1] * vy >= min_cos * speed and dd < best:
+            best, jb, sb = dd, j, sj
+    if jb < 0:
+        return False, out
+    k = path[jb]
+    c0, c1 = cum_off[k], cum_off[k + 1]  # this walk's arc lengths: cum_flat[c0:c1]
+    total = cum_flat[c1 - 1]
+    for i in range(dt.shape[0]):
+        pos = (s0[jb] + sb + speed * dt[i]) % total
+        lo, hi = c0, c1  # bisect right: the number of arc lengths <= pos
+        while lo < hi:
+            mid = (lo + hi) // 2
+            if cum_flat[mid] <= pos:
+                lo = mid + 1
+            else:
+                hi = mid
+        leg = min(max(lo - c0 - 1, 0), c1 - c0 - 2) + first[k]
+        out[i, 0] = a[leg, 0] + (pos - s0[leg]) * d[leg, 0]
+        out[i, 1] = a[leg, 1] + (pos - s0[leg]) * d[leg, 1]
+    return True, out
