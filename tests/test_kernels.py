@@ -12,7 +12,7 @@ import json
 from sim.sil import run_mission
 from ugv_stack.commands.demo import DEMO_START, load_demo_goals
 from ugv_stack.field import DEMO_FIELD, load_field
-from ugv_stack.perception import localise, scan, tracker
+from ugv_stack.perception import ekf, localise, scan, tracker
 from ugv_stack.policy.onnx_runner import DEFAULT_MODEL, OnnxPolicy
 from ugv_stack.runtime import Runtime
 from ugv_stack.safety import geometry, supervisor, walkways
@@ -31,6 +31,7 @@ kernels = {
     "arc": geometry._arc_poses_kernel,
     "predict": supervisor._predict_kernel,
     "follow": walkways._follow_kernel,
+    "motion": ekf._motion,
 }
 fm = load_field(DEMO_FIELD)
 policy = OnnxPolicy(DEFAULT_MODEL)

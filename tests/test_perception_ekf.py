@@ -329,3 +329,28 @@ def test_scalar_update_is_the_generic_update(j, z):
             assert np.allclose(ea.x, eb.x, rtol=0, atol=1e-12)
             assert np.allclose(ea.P, eb.P, rtol=1e-9, atol=1e-15)
             assert np.array_equal(ea.P, ea.P.T)  # symmetric bit for bit
+
+
+def test_motion_kernel_is_the_unicycle_linearisation():
+    """The compiled prediction terms against the numpy expressions: F's Jacobian entries,
+    Q = G diag(qa, qw) G' + diffusion, and F x + u equal to the exact unicycle mean."""
+    from ugv_stack.perception.ekf import _QA, _QW, POSE_DIFFUSION, _motion
+
+    rng = np.random.default_rng(8)
+    for _ in range(50):
+        x = rng.uniform([-5, -5, -3.2, -0.3, -2.0], [5, 5, 3.2, 0.3, 2.0])
+        dt = float(rng.uniform(0.001, 1.0))
+        F = np.eye(5)
+        Q, u = _motion(x, dt, F, _QA, _QW, POSE_DIFFUSION)
+        yaw, v, w = x[2], x[3], x[4]
+        c, s = math.cos(yaw), math.sin(yaw)
+        J = np.eye(5)
+        J[0, 2], J[0, 3], J[1, 2], J[1, 3], J[2, 4] = -v * s * dt, c * dt, v * c * dt, s * dt, dt
+        G = np.array(
+            [[dt * dt / 2 * c, 0], [dt * dt / 2 * s, 0], [0, dt * dt / 2], [dt, 0], [0, dt]]
+        )
+        want_Q = G @ np.diag([_QA, _QW]) @ G.T + np.diag([1, 1, 1, 0, 0]) * POSE_DIFFUSION * dt
+        mean = [x[0] + v * c * dt, x[1] + v * s * dt, yaw + w * dt, v, w]
+        np.testing.assert_array_equal(F, J)
+        np.testing.assert_allclose(Q, want_Q, rtol=1e-12, atol=1e-15)
+        np.testing.assert_allclose((F @ x.reshape(5, 1) + u).ravel(), mean, rtol=0, atol=1e-12)

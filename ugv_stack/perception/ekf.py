@@ -54,6 +54,7 @@ from filterpy.kalman import KalmanFilter
 from scipy.linalg.lapack import dgetrf as _getrf
 from scipy.linalg.lapack import dgetri as _getri
 
+from ugv_stack.jit import kernel
 from ugv_stack.messages import Imu, Odometry, Pose2D
 
 DIM_X = 5
@@ -116,6 +117,41 @@ def small_inv(S: np.ndarray) -> np.ndarray:
     if info != 0 or not np.isfinite(inv).all():
         raise np.linalg.LinAlgError(f"singular {n}x{n} innovation covariance")
     return inv
+
+
+@kernel
+def _motion(x, dt, F, qa, qw, diffusion):
+    """The prediction's linearisation at ``x`` over ``dt`` [s]: writes the Jacobian's entries
+    into ``F`` (identity elsewhere) and returns the process noise Q (5, 5) and the control term
+    u (5, 1) that makes filterpy's ``F x + u`` the exact unicycle mean f(x).
+
+    Q = G diag(qa, qw) G' + pose diffusion, G = d(x')/d(a, alpha):
+    G[:, 0] = (dt^2/2 cos, dt^2/2 sin, 0, dt, 0), G[:, 1] = (0, 0, dt^2/2, 0, dt).
+    """
+    yaw, v, w = x[YAW], x[V], x[W]
+    c, s = math.cos(yaw), math.sin(yaw)
+    F[X, YAW], F[X, V] = -v * s * dt, c * dt
+    F[Y, YAW], F[Y, V] = v * c * dt, s * dt
+    F[YAW, W] = dt
+    h = 0.5 * dt * dt
+    gx, gy = h * c, h * s
+    diff = diffusion * dt
+    Q = np.zeros((DIM_X, DIM_X))
+    Q[X, X], Q[Y, Y] = gx * qa * gx + diff, gy * qa * gy + diff
+    Q[X, Y] = Q[Y, X] = gx * qa * gy
+    Q[X, V] = Q[V, X] = gx * qa * dt
+    Q[Y, V] = Q[V, Y] = gy * qa * dt
+    Q[YAW, YAW] = h * qw * h + diff
+    Q[YAW, W] = Q[W, YAW] = h * qw * dt
+    Q[V, V], Q[W, W] = dt * qa * dt, dt * qw * dt
+    f = np.array([x[X] + v * c * dt, x[Y] + v * s * dt, yaw + w * dt, v, w])
+    u = np.empty((DIM_X, 1))
+    for i in range(DIM_X):  # u = f(x) - F x
+        fx = 0.0
+        for j in range(DIM_X):
+            fx += F[i, j] * x[j]
+        u[i, 0] = f[i] - fx
+    return Q, u
 
 
 @dataclass
@@ -228,6 +264,7 @@ class OdomEKF:
         self._gated_in_row = 0
         self._last_was_gated = False
         self._I = np.eye(DIM_X)
+        _motion(np.zeros(DIM_X), 0.1, np.eye(DIM_X), _QA, _QW, POSE_DIFFUSION)  # compile now
 
     def _diag(self, variances: list[float]) -> np.ndarray:
         """Diagonal R, shared between messages with the same variances (read-only)."""
@@ -363,33 +400,9 @@ class OdomEKF:
         """
         if not dt > 0.0:
             return x, P
-        yaw, v, w = float(x[YAW]), float(x[V]), float(x[W])
-        c, s = math.cos(yaw), math.sin(yaw)
-        F = self._F  # identity except the entries written here
-        F[X, YAW], F[X, V] = -v * s * dt, c * dt
-        F[Y, YAW], F[Y, V] = v * c * dt, s * dt
-        F[YAW, W] = dt
-        # Q = G diag(ACCEL_STD^2, ALPHA_STD^2) G' + pose diffusion, G = d(x')/d(a, alpha):
-        # G[:, 0] = (dt^2/2 cos, dt^2/2 sin, 0, dt, 0), G[:, 1] = (0, 0, dt^2/2, 0, dt).
-        # Built as one array from Python floats (one call instead of 13 item writes).
-        h = 0.5 * dt * dt
-        gx, gy = h * c, h * s
-        qa, qw = _QA, _QW
-        diff = POSE_DIFFUSION * dt
-        qxy, qxv, qyv, qyw = gx * qa * gy, gx * qa * dt, gy * qa * dt, h * qw * dt
-        Q = np.array(
-            [
-                [gx * qa * gx + diff, qxy, 0.0, qxv, 0.0],
-                [qxy, gy * qa * gy + diff, 0.0, qyv, 0.0],
-                [0.0, 0.0, h * qw * h + diff, 0.0, qyw],
-                [qxv, qyv, 0.0, dt * qa * dt, 0.0],
-                [0.0, 0.0, qyw, 0.0, dt * qw * dt],
-            ]
-        )
-        # Exact unicycle mean f(x) through the control term: x' = F x + I (f(x) - F x).
-        x0, y0 = float(x[X]), float(x[Y])
+        F = self._F  # identity except the entries the kernel writes
+        Q, u = _motion(x, float(dt), F, _QA, _QW, POSE_DIFFUSION)
         xc = x.reshape(DIM_X, 1)
-        u = np.array([[x0 + v * c * dt], [y0 + v * s * dt], [yaw + w * dt], [v], [w]]) - F @ xc
         kf = self._kf
         kf.x, kf.P = xc, P
         kf.predict(u=u, B=self._I, F=F, Q=Q)

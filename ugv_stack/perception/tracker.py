@@ -393,15 +393,16 @@ def _mask_kernel(pts, has_origin, ox, oy, static_tol, tol_per_m, width, height, 
         if not (fi >= 0.0 and fi < nx and fj >= 0.0 and fj < ny):
             continue  # no centre within the table's bound (or NaN)
         i, j = int(fi), int(fj)
-        best, bi = math.inf, -1
+        best, bi = math.inf, -1  # nearest by squared distance, then its distance exactly
         for k in range(kk):
             c = table[i, j, k]
             if c >= nc:
                 break  # padding: a cell's centres come first
-            d = math.hypot(x - cx[c], y - cy[c])
-            if d < best:
-                best, bi = d, c
-        if bi >= 0 and best <= radii[bi] + tol:
+            dx, dy = x - cx[c], y - cy[c]
+            d2 = dx * dx + dy * dy
+            if d2 < best:
+                best, bi = d2, c
+        if bi >= 0 and math.hypot(x - cx[bi], y - cy[bi]) <= radii[bi] + tol:
             mask[q] = True
     return mask, ask
 
