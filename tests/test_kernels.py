@@ -12,6 +12,7 @@ import json
 from sim.sil import run_mission
 from ugv_stack.commands.demo import DEMO_START, load_demo_goals
 from ugv_stack.field import DEMO_FIELD, load_field
+from ugv_stack import planning
 from ugv_stack.perception import ekf, localise, scan, tracker
 from ugv_stack.policy.onnx_runner import DEFAULT_MODEL, OnnxPolicy
 from ugv_stack.runtime import Runtime
@@ -32,6 +33,8 @@ kernels = {
     "predict": supervisor._predict_kernel,
     "follow": walkways._follow_kernel,
     "motion": ekf._motion,
+    "line_clear": planning._line_clear_kernel,
+    "lookahead": planning._lookahead_kernel,
 }
 fm = load_field(DEMO_FIELD)
 policy = OnnxPolicy(DEFAULT_MODEL)

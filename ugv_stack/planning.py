@@ -18,6 +18,7 @@ from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import dijkstra
 
 from ugv_stack.field import FieldMap
+from ugv_stack.jit import kernel
 
 RESOLUTION_M = 0.1  # grid cell size [m]
 INFLATION_M = 0.15  # robot radius 0.105 m + margin [m]
@@ -325,25 +326,38 @@ def lookahead_point(
 ) -> tuple[np.ndarray, int]:
     """The point ``lookahead`` metres along ``path`` past the vertex nearest ``position``.
 
-    ``progress`` is the index reached so far (the search never goes back); returns the carrot
-    (2,) and the new progress index.
+    ``progress`` is the index reached so far (the search never goes back; the nearest vertex is
+    looked for among the next 40); returns the carrot (2,) and the new progress index.
     """
-    p = np.asarray(position, dtype=np.float64)
-    window = path[progress : progress + 40]
-    d = window - p
-    k = progress + int(np.argmin(d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1]))  # nearest vertex
+    path = np.ascontiguousarray(path, dtype=np.float64).reshape(-1, 2)
+    if not 0 <= progress < len(path):
+        raise ValueError(f"lookahead_point: progress {progress} outside a path of {len(path)}")
+    return _lookahead_kernel(
+        path, float(position[0]), float(position[1]), float(lookahead), int(progress)
+    )
+
+
+@kernel
+def _lookahead_kernel(path, px, py, lookahead, progress):
+    n = path.shape[0]
+    k, best = progress, math.inf
+    for m in range(progress, min(progress + 40, n)):  # nearest vertex (first of equals)
+        dx, dy = path[m, 0] - px, path[m, 1] - py
+        d2 = dx * dx + dy * dy
+        if d2 < best:
+            k, best = m, d2
     remaining = lookahead
-    m = k
-    chunk = 16  # segments measured per numpy call (about 1.6 m of a 0.1 m grid path)
-    while m < len(path) - 1:
-        seg = np.diff(path[m : m + chunk + 1], axis=0)
-        lens = np.sqrt(seg[:, 0] * seg[:, 0] + seg[:, 1] * seg[:, 1]).tolist()
-        for i, seg_len in enumerate(lens):
-            if seg_len >= remaining:
-                return path[m + i] + seg[i] * (remaining / max(seg_len, 1e-12)), k
-            remaining -= seg_len
-        m += len(lens)
-    return path[-1].copy(), k
+    out = np.empty(2)
+    for m in range(k, n - 1):
+        sx, sy = path[m + 1, 0] - path[m, 0], path[m + 1, 1] - path[m, 1]
+        seg_len = math.sqrt(sx * sx + sy * sy)
+        if seg_len >= remaining:
+            f = remaining / max(seg_len, 1e-12)
+            out[0], out[1] = path[m, 0] + sx * f, path[m, 1] + sy * f
+            return out, k
+        remaining -= seg_len
+    out[0], out[1] = path[n - 1, 0], path[n - 1, 1]
+    return out, k
 
 
 def line_clear(
@@ -356,15 +370,30 @@ def line_clear(
 ) -> bool:
     """Whether the segment a -> b [m] keeps ``min_clearance`` [m] from every mapped surface
     (grid clearance at samples every ``step_m``), ignoring its first ``skip_m`` (the robot may
-    already stand closer than that to a plant). Plain Python: a few dozen samples, early exit."""
-    ax, ay = float(a[0]), float(a[1])
-    dx, dy = float(b[0]) - ax, float(b[1]) - ay
+    already stand closer than that to a plant). A few dozen samples, early exit; ValueError for
+    a non-finite end point."""
+    ax, ay, bx, by = float(a[0]), float(a[1]), float(b[0]), float(b[1])
+    if not (math.isfinite(ax) and math.isfinite(ay) and math.isfinite(bx) and math.isfinite(by)):
+        raise ValueError(f"line_clear: end points must be finite, got {a!r} -> {b!r}")
+    return _line_clear_kernel(
+        grid.clearance,
+        ax,
+        ay,
+        bx - ax,
+        by - ay,
+        float(min_clearance),
+        float(skip_m),
+        float(step_m),
+        1.0 / grid.resolution,
+    )
+
+
+@kernel
+def _line_clear_kernel(clr, ax, ay, dx, dy, min_clearance, skip_m, step_m, inv):
     length = math.hypot(dx, dy)
     if length <= skip_m:
         return True
-    clr = grid.clearance
     nx, ny = clr.shape
-    inv = 1.0 / grid.resolution
     n = int(math.ceil((length - skip_m) / step_m))
     for k in range(n + 1):
         f = min(skip_m + k * step_m, length) / length

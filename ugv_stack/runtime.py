@@ -56,6 +56,7 @@ from ugv_stack.perception.tracker import PeopleTracker
 from ugv_stack.planning import (
     LOS_CLEARANCE_M,
     Grid,
+    line_clear,
     lookahead_point,
     path_length,
     subgoal_in_sight,
@@ -224,6 +225,9 @@ class Runtime:
             ),
         )
         self.grid: Grid = self.planner.grid
+        # Compile (or load) the planning kernels now, not in the control loop's first tick.
+        line_clear(self.grid, (0.0, 0.0), (0.2, 0.0), 0.0)
+        lookahead_point(np.zeros((2, 2)), (0.0, 0.0), 0.1)
         self.yields = 0  # ticks spent yielding at a walkway
         self.recoveries = 0  # recovery manoeuvres (back up, turn, maybe creep) started
         self.evasions = 0  # ticks spent evading a person (supervisor ``evade`` rule)
