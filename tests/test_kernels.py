@@ -33,6 +33,7 @@ kernels = {
     "predict": supervisor._predict_kernel,
     "follow": walkways._follow_kernel,
     "motion": ekf._motion,
+    "scalar_update": ekf._scalar_update,
     "line_clear": planning._line_clear_kernel,
     "lookahead": planning._lookahead_kernel,
 }

@@ -154,6 +154,36 @@ def _motion(x, dt, F, qa, qw, diffusion):
     return Q, u
 
 
+@kernel
+def _scalar_update(x, P, j, z, r, gate):
+    """:meth:`OdomEKF._apply_scalar`'s arithmetic: with ``s = P[j, j] + r`` and the residual
+    ``y = z - x[j]`` (wrapped for yaw), (False, x, P) when ``s`` is not positive and finite or
+    ``y^2 / s`` exceeds ``gate``; else (True, x + P[:, j] y / s, P - P[:, j] P[j, :] / s made
+    symmetric), new arrays."""
+    pj = P[:, j].copy()
+    s = pj[j] + r
+    y = z - x[j]
+    if j == YAW:
+        y = (y + math.pi) % (2.0 * math.pi) - math.pi
+    if not (s > 0.0 and math.isfinite(s)) or not (y * y / s <= gate):
+        return False, x, P
+    n = x.shape[0]
+    k = y / s
+    inv = 1.0 / s
+    xn = np.empty(n)
+    for i in range(n):
+        xn[i] = x[i] + pj[i] * k
+    A = np.empty((n, n))
+    for i in range(n):
+        for c in range(n):
+            A[i, c] = P[i, c] - pj[i] * pj[c] * inv
+    Pn = np.empty((n, n))
+    for i in range(n):
+        for c in range(n):
+            Pn[i, c] = (A[i, c] + A[c, i]) * 0.5
+    return True, xn, Pn
+
+
 @dataclass
 class EkfCounters:
     """What happened to incoming messages (all counts)."""
@@ -264,7 +294,9 @@ class OdomEKF:
         self._gated_in_row = 0
         self._last_was_gated = False
         self._I = np.eye(DIM_X)
-        _motion(np.zeros(DIM_X), 0.1, np.eye(DIM_X), _QA, _QW, POSE_DIFFUSION)  # compile now
+        # Compile (or load) the kernels now, not on the control loop's first message.
+        _motion(np.zeros(DIM_X), 0.1, np.eye(DIM_X), _QA, _QW, POSE_DIFFUSION)
+        _scalar_update(np.zeros(DIM_X), np.eye(DIM_X), W, 0.0, 1.0, 1.0)
 
     def _diag(self, variances: list[float]) -> np.ndarray:
         """Diagonal R, shared between messages with the same variances (read-only)."""
@@ -451,23 +483,11 @@ class OdomEKF:
         ``update_sequential`` takes the same ``PHT / S`` gain. About half the cost of the
         generic update at this size (numpy call overhead).
         """
-        j = e.idx[0]
-        pj = Pp[:, j]
-        s = float(pj[j]) + float(e.R[0, 0])
-        y = float(e.z[0]) - float(xp[j])
-        if j == YAW:
-            y = _wrap(y)
-        if not (s > 0.0 and math.isfinite(s)):
-            self._last_was_gated = True  # a singular innovation: like the generic path's gate
-            return False
-        if not (y * y / s <= e.gate):
+        ok, xn, Pn = _scalar_update(xp, Pp, e.idx[0], float(e.z[0]), float(e.R[0, 0]), e.gate)
+        if not ok:  # gated, or a singular innovation (like the generic path's gate)
             self._last_was_gated = True
             return False
-        xn = xp + pj * (y / s)  # a new array, owned by this entry
-        Pn = Pp - np.outer(pj, pj) * (1.0 / s)
-        Pn += Pn.T  # symmetric as the generic path's (a predicted prior may be off in the
-        Pn *= 0.5  # last bits); numpy buffers the overlapping transpose
-        return self._store(e, xn, Pn)
+        return self._store(e, xn, Pn)  # new arrays, owned by this entry
 
     def _store(self, e: _Entry, xn: np.ndarray, Pn: np.ndarray) -> bool:
         """Keep the posterior ``(xn, Pn)`` (arrays owned by ``e`` from now on) unless it holds
