@@ -180,4 +180,13 @@ def test_ladder_clearance_equals_the_numpy_form(fp):
             want = (int(np.argmax(ok)) if ok.any() else -1, int(np.argmax(bad[0].any(axis=0))))
         assert got == want
         seen.add(got[0])
+        # Only the circles within a reach of the start: as if the others were not there.
+        r = float(rng.uniform(0.2, 1.0))
+        sub = np.flatnonzero(np.hypot(*(centers - pose[:2]).T) <= r)
+        far = ladder_clearance(fp, poses, len(ladder), steps, centers, radii, 0.1, r)
+        if len(sub) == 0:
+            assert far == (-2, -1)
+        else:
+            i, j = ladder_clearance(fp, poses, len(ladder), steps, centers[sub], radii[sub], 0.1)
+            assert far == (i, -1 if j < 0 else int(sub[j]))
     assert {-2, -1, 1} <= seen  # clear, no level good, and a slower level good all occurred

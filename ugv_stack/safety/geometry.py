@@ -176,13 +176,15 @@ def ladder_clearance(
     centers: np.ndarray,
     radii: np.ndarray,
     clearance: float,
+    reach: float = math.inf,
 ) -> tuple[int, int]:
     """The crop rule's sweep: ``poses`` (1 + levels * steps, 3) are the start pose and then,
     per speed level (the full command first), ``steps`` poses along the commanded arc. A level
     is bad when at one of its poses the footprint comes within ``clearance`` [m] of a circle
-    (``centers`` (M, 2), ``radii`` (M,)) and closer than it starts. Returns (-2, -1) when the
-    full command is not bad (the other levels are not looked at); else the first good level
-    (-1 if none) and the first circle that makes the full command bad."""
+    (``centers`` (M, 2), ``radii`` (M,)) and closer than it starts; circles whose centre is
+    farther than ``reach`` [m] from the start are not looked at. Returns (-2, -1) when the full
+    command is not bad (the other levels are not looked at); else the first good level (-1 if
+    none) and the first circle (index into ``centers``) that makes the full command bad."""
     return _ladder_kernel(
         np.ascontiguousarray(poses, dtype=np.float64),
         int(levels),
@@ -190,17 +192,20 @@ def ladder_clearance(
         np.ascontiguousarray(centers, dtype=np.float64).reshape(-1, 2),
         np.ascontiguousarray(radii, dtype=np.float64),
         float(clearance),
+        float(reach),
         *fp.params,
     )
 
 
 @kernel
-def _ladder_kernel(poses, levels, steps, centers, radii, clearance, box, radius, half_length,
-                   half_width, x_offset):  # fmt: skip
+def _ladder_kernel(poses, levels, steps, centers, radii, clearance, reach, box, radius,
+                   half_length, half_width, x_offset):  # fmt: skip
     m = centers.shape[0]
+    near = np.zeros(m, np.bool_)
     d0 = np.empty(m)
     c0, s0 = math.cos(poses[0, 2]), math.sin(poses[0, 2])
     for j in range(m):
+        near[j] = math.hypot(centers[j, 0] - poses[0, 0], centers[j, 1] - poses[0, 1]) <= reach
         d0[j] = _gap(poses[0, 0], poses[0, 1], c0, s0, centers[j, 0], centers[j, 1], box,
                      radius, half_length, half_width, x_offset) - radii[j]  # fmt: skip
     first_bad = -1
@@ -209,8 +214,8 @@ def _ladder_kernel(poses, levels, steps, centers, radii, clearance, box, radius,
         for k in range(1 + lv * steps, 1 + (lv + 1) * steps):
             c, s = math.cos(poses[k, 2]), math.sin(poses[k, 2])
             for j in range(m):
-                if lv == 0 and first_bad >= 0 and j >= first_bad:
-                    continue  # the full command's first bad circle can only get smaller
+                if not near[j] or (lv == 0 and first_bad >= 0 and j >= first_bad):
+                    continue  # far, or past the full command's first bad circle
                 d = _gap(poses[k, 0], poses[k, 1], c, s, centers[j, 0], centers[j, 1], box,
                          radius, half_length, half_width, x_offset) - radii[j]  # fmt: skip
                 if d < clearance and d < d0[j] - 1e-9:

@@ -343,7 +343,7 @@ class SafetySupervisor:
         fp.distance(np.zeros((1, 3)), np.zeros((1, 2)), np.zeros(1))
         poses = arc_poses((0.0, 0.0, 0.0), 0.1, 0.1, np.linspace(0.0, 1.0, 3))
         sweep_contacts(fp, poses, np.ones((1, 2)), 0.0, np.zeros(3), np.zeros(3), 0)
-        ladder_clearance(fp, poses, 2, 1, np.ones((1, 2)), np.ones(1), 0.1)
+        ladder_clearance(fp, poses, 2, 1, self._circles, self._radii, 0.1, 1.0)
         _predict_kernel(
             np.zeros((1, 2)), np.zeros((1, 2)), np.eye(4)[None], np.zeros(1), self._times,
             1.0, 0.25, 1.0, 0.3, 0.1,
@@ -668,19 +668,17 @@ class SafetySupervisor:
             return []
         cfg = self.config
         reach = abs(v) * cfg.horizon + self._rfp + self._rmax + cfg.plant_clearance + 1e-6
-        idx = self._tree.query_ball_point((pose.x, pose.y), reach)
-        if not idx:
-            return []
-        centers, radii = self._circles[idx], self._radii[idx]
         p0 = (pose.x, pose.y, pose.yaw)
         # A scaled twist (a v, a w) runs the same arc: its pose at t is the full twist's at a t.
         # The full command first (the usual answer: it keeps clear); the ladder only if not.
         nl, nk = self._ladder_times_shape
         poses = arc_poses(p0, v, w, self._ladder_times)
-        i, j = ladder_clearance(self.footprint, poses, nl, nk, centers, radii, cfg.plant_clearance)
+        i, j = ladder_clearance(
+            self.footprint, poses, nl, nk, self._circles, self._radii, cfg.plant_clearance, reach
+        )
         if i == -2:
             return []
-        name = self._obstacle_name(idx[j])
+        name = self._obstacle_name(j)
         if i >= 0:
             scale = float(self._ladder[i])
             return [
