@@ -25,6 +25,8 @@ kernels = {
     "cluster": tracker._cluster_kernel,
     "clean": scan._clean_kernel,
     "sectors": scan._sector_kernel,
+    "points": scan._points_kernel,
+    "frame": supervisor._to_current_frame,
     "distance": geometry._distance_kernel,
     "gaps": geometry._gaps_kernel,
     "sweep": geometry._sweep_kernel,

@@ -225,3 +225,29 @@ def test_compiled_cleaning_and_sectors_equal_the_numpy_reference(far_is_free):
             frac = np.where(counts > 0, bad / np.maximum(counts, 1), 1.0)
             assert np.array_equal(sec.invalid_fraction, frac)
             assert np.array_equal(sec.unknown, frac > 0.5)
+
+
+def test_points_equal_the_numpy_form():
+    """CleanScan.points (compiled, with cached cos/sin tables) against numpy, with and
+    without a sensor offset, for a shared angle table and a private one."""
+    from ugv_stack.perception.scan import CleanScan
+
+    rng = np.random.default_rng(10)
+    r = rng.uniform(0.05, 5.0, 360)
+    r[rng.choice(360, 40)] = np.nan
+    r[rng.choice(360, 30)] = np.inf
+    for origin in ((0.0, 0.0), (-0.032, 0.01)):
+        clean = clean_scan(_scan(r, -1.0, 2 * math.pi / 360), origin=origin)
+        private = CleanScan(
+            clean.angles.copy(), clean.ranges, clean.valid, clean.free, clean.range_max, 1.0, origin
+        )
+        m = clean.valid & ~clean.free
+        want = np.column_stack(
+            [clean.ranges[m] * np.cos(clean.angles[m]), clean.ranges[m] * np.sin(clean.angles[m])]
+        )
+        if origin != (0.0, 0.0):
+            want += origin
+        for c in (clean, private):
+            got = c.points()
+            assert np.array_equal(got, want) and not got.flags.writeable
+            assert c.points() is got  # computed once per scan

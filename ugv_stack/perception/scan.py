@@ -47,14 +47,50 @@ class CleanScan:
         Computed once per scan (the supervisor asks on every decision) and read-only."""
         pts = self.__dict__.get("_points")
         if pts is None:
-            m = self.valid & ~self.free
-            r, a = self.ranges[m], self.angles[m]
-            pts = np.column_stack([r * np.cos(a), r * np.sin(a)])
-            if self.origin[0] or self.origin[1]:
-                pts += self.origin
+            cos_a, sin_a = _trig(self.angles)
+            pts = _points_kernel(
+                self.ranges, self.valid, self.free, cos_a, sin_a, *map(float, self.origin)
+            )
             pts.flags.writeable = False
             self.__dict__["_points"] = pts  # a cache, not a field: bypasses frozen on purpose
         return pts
+
+
+_trig_cache: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
+
+
+def _trig(angles: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """numpy's cos and sin of ``angles``, remembered for the shared read-only angle tables of
+    :func:`beam_angles` (one pair per scan geometry)."""
+    hit = _trig_cache.get(id(angles))
+    if hit is not None and hit[0] is angles:
+        return hit[1], hit[2]
+    a = np.ascontiguousarray(angles, dtype=np.float64)
+    cos_a, sin_a = np.cos(a), np.sin(a)
+    if not angles.flags.writeable:
+        if len(_trig_cache) >= _CACHE_SIZE:
+            _trig_cache.clear()
+        _trig_cache[id(angles)] = (angles, cos_a, sin_a)
+    return cos_a, sin_a
+
+
+@kernel
+def _points_kernel(ranges, valid, free, cos_a, sin_a, ox, oy):
+    """Robot-frame points (n, 2) [m] of the beams that are valid and not free, in beam order:
+    ``range * (cos, sin)`` of the beam angle, plus the sensor's ``origin`` (ox, oy)."""
+    n = 0
+    for i in range(ranges.shape[0]):
+        if valid[i] and not free[i]:
+            n += 1
+    out = np.empty((n, 2))
+    k = 0
+    shifted = ox != 0.0 or oy != 0.0
+    for i in range(ranges.shape[0]):
+        if valid[i] and not free[i]:
+            x, y = ranges[i] * cos_a[i], ranges[i] * sin_a[i]
+            out[k, 0], out[k, 1] = (x + ox, y + oy) if shifted else (x, y)
+            k += 1
+    return out
 
 
 @dataclass(frozen=True)
@@ -214,6 +250,7 @@ def warm_up() -> CleanScan:
     not on a control loop's first scan; returns the small cleaned scan it used."""
     clean = clean_scan(Scan(Header(0.0), -math.pi, math.pi, math.pi / 4, 0.1, 3.5, np.ones(8)))
     scan_sectors(clean, 8)
+    clean.points()
     return clean
 
 

@@ -344,6 +344,9 @@ class SafetySupervisor:
         poses = arc_poses((0.0, 0.0, 0.0), 0.1, 0.1, np.linspace(0.0, 1.0, 3))
         sweep_contacts(fp, poses, np.ones((1, 2)), 0.0, np.zeros(3), np.zeros(3), 0)
         ladder_clearance(fp, poses, 2, 1, self._circles, self._radii, 0.1, 1.0)
+        warm = np.zeros((1, 2))
+        warm.flags.writeable = False  # a scan's cached points are read-only
+        _to_current_frame(warm, True, 0.0, 0.0, 1.0, 0.0)
         _predict_kernel(
             np.zeros((1, 2)), np.zeros((1, 2)), np.eye(4)[None], np.zeros(1), self._times,
             1.0, 0.25, 1.0, 0.3, 0.1,
@@ -600,11 +603,10 @@ class SafetySupervisor:
         if m is not None and m[0] is clean and m[1] == key:
             return m[2], m[3]
         pts = clean.points()
-        if len(pts) and (key[0] or key[1] or key[2]):
-            c, s = math.cos(key[2]), math.sin(key[2])
-            dx, dy = pts[:, 0] - key[0], pts[:, 1] - key[1]
-            pts = np.column_stack([c * dx + s * dy, -s * dx + c * dy])
-        r2 = np.einsum("ij,ij->i", pts, pts) if len(pts) else np.zeros(0)
+        moved_frame = bool(len(pts) and (key[0] or key[1] or key[2]))
+        pts, r2 = _to_current_frame(
+            pts, moved_frame, key[0], key[1], math.cos(key[2]), math.sin(key[2])
+        )
         self._returns_memo = (clean, key, pts, r2)
         return pts, r2
 
@@ -957,3 +959,21 @@ def _predict_kernel(p, vel, P, lag, t, accel_std, radius, sigma_k, max_sigma, rf
             var = max(var, 0.0) if math.isfinite(var) else math.inf
             reach[i, j] = radius + sigma_k * min(math.sqrt(var), max_sigma) + rfp
     return q, reach
+
+
+@kernel
+def _to_current_frame(pts, moved, mx, my, c, s):
+    """Scan returns ``pts`` (n, 2) [m] in the current robot frame, the robot having ``moved``
+    to (mx, my) heading (c, s) = (cos, sin) in the scan's frame (unchanged when not ``moved``),
+    and their squared ranges [m^2]."""
+    n = pts.shape[0]
+    out = np.empty((n, 2))
+    r2 = np.empty(n)
+    for i in range(n):
+        x, y = pts[i, 0], pts[i, 1]
+        if moved:
+            dx, dy = x - mx, y - my
+            x, y = c * dx + s * dy, -s * dx + c * dy
+        out[i, 0], out[i, 1] = x, y
+        r2[i] = x * x + y * y
+    return out, r2
