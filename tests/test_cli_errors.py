@@ -297,3 +297,27 @@ def test_a_model_that_sees_people_beyond_the_scan_range_names_the_flag(tmp_path,
     with pytest.raises(SystemExit):
         main([*sil, "--scan-range-m", "0.1"])
     one_line_error(capsys, "--scan-range-m", "from 0.5 to 30")
+
+
+@pytest.mark.parametrize("package, extra", [("numba", "the core"), ("torch", "'train' extra")])
+def test_a_missing_package_is_one_line_naming_what_to_install(package, extra):
+    """An installation without a package a command needs (a robot without numba, a ground
+    station without torch): one line naming the package and what installs it, no traceback."""
+    import subprocess
+    import sys
+
+    code = (
+        "import sys\n"
+        f"sys.modules[{package!r}] = None\n"  # as if it were not installed
+        "from ugv_stack.cli import main\n"
+        "args = ['bench', 'runtime', '--goals', '1', '--json'] if sys.argv[1] == 'numba' else "
+        "['export', 'nowhere.pt', '--out', 'nowhere.onnx']\n"
+        "sys.exit(main(args))\n"
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", code, package], capture_output=True, text=True, timeout=120
+    )
+    err = out.stderr.strip()
+    assert out.returncode == 1 and "Traceback" not in err, err
+    assert len(err.splitlines()) == 1 and err.startswith("ugv-stack: error:"), err
+    assert repr(package) in err and extra in err, err

@@ -70,6 +70,30 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+# Packages of the optional extras (pyproject.toml), by import name; anything else is the core's.
+EXTRA_OF = {
+    "pybullet": "sim",
+    "gymnasium": "sim",
+    "matplotlib": "sim",
+    "torch": "train",
+    "onnx": "train",
+    "tqdm": "train",
+    "stable_baselines3": "sb3",
+}
+
+
+def missing_package_line(e: ModuleNotFoundError) -> str:
+    """What to install for a package that an installation lacks (one line)."""
+    top = (e.name or "").split(".")[0] or "?"
+    extra = EXTRA_OF.get(top)
+    where = (
+        f"the '{extra}' extra: pip install 'ugv-stack[{extra}]'"
+        if extra
+        else "the core: pip install ugv-stack (or make install)"
+    )
+    return f"this command needs the Python package {top!r}, which is not installed; it is part of {where}"
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
@@ -85,6 +109,11 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("ugv-stack: interrupted", file=sys.stderr)
         return 130
+    except ModuleNotFoundError as e:  # an installation without a package this command needs
+        if (e.name or "").split(".")[0] in ("ugv_stack", "sim"):
+            raise  # our own modules: a bug, not an installation problem
+        print(f"ugv-stack: error: {missing_package_line(e)}", file=sys.stderr)
+        return 1
     except OSError as e:  # a path the user named cannot be read or written (no traceback)
         where = f": {e.filename}" if e.filename else ""
         print(f"ugv-stack: error: {e.strerror or e}{where}", file=sys.stderr)
