@@ -36,6 +36,8 @@ kernels = {
     "follow": walkways._follow_kernel,
     "motion": ekf._motion,
     "scalar_update": ekf._scalar_update,
+    "unwrapped": ekf._unwrapped,
+    "gate": ekf._gate_and_symmetrise,
     "line_clear": planning._line_clear_kernel,
     "lookahead": planning._lookahead_kernel,
 }

@@ -354,3 +354,33 @@ def test_motion_kernel_is_the_unicycle_linearisation():
         np.testing.assert_array_equal(F, J)
         np.testing.assert_allclose(Q, want_Q, rtol=1e-12, atol=1e-15)
         np.testing.assert_allclose((F @ x.reshape(5, 1) + u).ravel(), mean, rtol=0, atol=1e-12)
+
+
+def test_measurement_and_gate_kernels_equal_their_numpy_forms():
+    """The generic update's helpers: z with its yaw moved to within pi of the prior (across the
+    seam too), the Mahalanobis distance y' S^-1 y and the symmetrised posterior."""
+    from ugv_stack.perception.ekf import _LAYOUTS, _gate_and_symmetrise, _unwrapped, small_inv
+
+    rng = np.random.default_rng(11)
+    for idx in _LAYOUTS:
+        sel, _, yaw_row, _ = _LAYOUTS[idx]
+        for _ in range(20):
+            x = rng.uniform(-4, 4, 5)
+            x[ekf_mod.YAW] = rng.choice([3.1, -3.1, 0.3])
+            z = x[sel] + rng.normal(0, 0.05, len(sel))
+            if yaw_row >= 0:
+                z[yaw_row] = -z[yaw_row] if abs(z[yaw_row]) > 3 else z[yaw_row]
+            res = z - x[sel]
+            if yaw_row >= 0:
+                res[yaw_row] = (res[yaw_row] + math.pi) % (2 * math.pi) - math.pi
+            got = _unwrapped(x, sel, z, yaw_row)
+            np.testing.assert_allclose(got.ravel(), x[sel] + res, rtol=0, atol=1e-12)
+            if yaw_row >= 0:
+                assert abs(got[yaw_row, 0] - x[ekf_mod.YAW]) <= math.pi + 1e-12
+            A = rng.normal(size=(len(sel), len(sel)))
+            SI = small_inv(A @ A.T + 0.1 * np.eye(len(sel)))
+            P = rng.normal(size=(5, 5))
+            d2, Ps = _gate_and_symmetrise(got - x[sel].reshape(-1, 1), SI, P)
+            y = got - x[sel].reshape(-1, 1)
+            assert d2 == pytest.approx(float((y.T @ SI @ y)[0, 0]), rel=1e-12, abs=1e-15)
+            np.testing.assert_array_equal(Ps, 0.5 * (P + P.T))

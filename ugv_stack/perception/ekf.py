@@ -184,6 +184,41 @@ def _scalar_update(x, P, j, z, r, gate):
     return True, xn, Pn
 
 
+@kernel
+def _unwrapped(x, sel, z, yaw_row):
+    """The measurement ``z`` of the state entries ``sel`` as a column, its yaw entry (row
+    ``yaw_row``, -1: none) moved by whole turns to within pi of the prior ``x``: filterpy's
+    ``z - H x`` is then the wrapped residual."""
+    m = sel.shape[0]
+    out = np.empty((m, 1))
+    for i in range(m):
+        h = x[sel[i]]
+        r = z[i] - h
+        if i == yaw_row:
+            r = (r + math.pi) % (2.0 * math.pi) - math.pi
+        out[i, 0] = h + r
+    return out
+
+
+@kernel
+def _gate_and_symmetrise(y, SI, P):
+    """The squared Mahalanobis distance ``y' S^-1 y`` of filterpy's innovation ``y`` (m, 1),
+    and the posterior ``P`` made symmetric, ``(P + P') / 2`` (a new array)."""
+    m = y.shape[0]
+    d2 = 0.0
+    for i in range(m):
+        acc = 0.0
+        for j in range(m):
+            acc += SI[i, j] * y[j, 0]
+        d2 += y[i, 0] * acc
+    n = P.shape[0]
+    out = np.empty((n, n))
+    for i in range(n):
+        for j in range(n):
+            out[i, j] = 0.5 * (P[i, j] + P[j, i])
+    return d2, out
+
+
 @dataclass
 class EkfCounters:
     """What happened to incoming messages (all counts)."""
@@ -297,6 +332,10 @@ class OdomEKF:
         # Compile (or load) the kernels now, not on the control loop's first message.
         _motion(np.zeros(DIM_X), 0.1, np.eye(DIM_X), _QA, _QW, POSE_DIFFUSION)
         _scalar_update(np.zeros(DIM_X), np.eye(DIM_X), W, 0.0, 1.0, 1.0)
+        for idx in {self._idx, (X, Y, YAW, V, W)}:
+            sel, _, yaw_row, _ = _LAYOUTS[idx]
+            y = _unwrapped(np.zeros(DIM_X), sel, np.zeros(len(idx)), yaw_row)
+            _gate_and_symmetrise(y, small_inv(np.eye(len(idx))), np.eye(DIM_X))  # S^-1 as used
 
     def _diag(self, variances: list[float]) -> np.ndarray:
         """Diagonal R, shared between messages with the same variances (read-only)."""
@@ -454,25 +493,17 @@ class OdomEKF:
             return self._apply_scalar(e, xp, Pp)
         # The residual is linear except for yaw: present z with its yaw unwrapped around the
         # prior so that filterpy's z - H x is the wrapped residual.
-        z = xp[e.sel]
-        yres = e.z - z
-        if e.yaw_row >= 0:
-            k = e.yaw_row
-            yres[k] = _wrap(yres[k])
-        z += yres
         kf = self._kf
         kf.x, kf.P = xp.reshape(DIM_X, 1), Pp
         try:
-            kf.update(z.reshape(-1, 1), R=e.R, H=e.H)
-            y = kf.y
-            d2 = float((y.T @ kf.SI @ y)[0, 0])
+            kf.update(_unwrapped(xp, e.sel, e.z, e.yaw_row), R=e.R, H=e.H)
+            d2, Pn = _gate_and_symmetrise(kf.y, kf.SI, kf.P)
         except np.linalg.LinAlgError:
             d2 = math.inf
         if not (d2 <= e.gate):
             self._last_was_gated = True
             return False
-        Pn = kf.P
-        return self._store(e, kf.x.reshape(DIM_X), 0.5 * (Pn + Pn.T))  # new arrays
+        return self._store(e, kf.x.reshape(DIM_X), Pn)  # new arrays
 
     def _apply_scalar(self, e: _Entry, xp: np.ndarray, Pp: np.ndarray) -> bool:
         """The update for a one-entry measurement (the IMU's yaw rate) in closed form.
