@@ -205,6 +205,11 @@ def test_export_parity_and_card(exported):
     assert np.abs(pol.batch(obs) - ref).max() <= 1e-5
     v, w = pol(obs[0])
     assert 0.0 <= v <= 0.22 and -2.0 <= w <= 2.0
+    # One observation at a time (the runtime's bound buffers) gives what the batch gives.
+    out = pol.batch(obs[:50])
+    assert all(pol(o) == (float(r[0]), float(r[1])) for o, r in zip(obs[:50], out, strict=True))
+    with pytest.raises(ValueError):
+        pol(obs[0][:10])  # a wrong-sized observation is refused, not padded
 
 
 def test_corrupt_onnx_and_mismatched_card_are_rejected(exported, tmp_path):

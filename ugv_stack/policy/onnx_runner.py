@@ -60,11 +60,20 @@ class OnnxPolicy:
             )
         self.input_name = inputs[0].name
         self.output_name = outputs[0].name
+        # One observation per control tick: bound once to preallocated buffers (onnxruntime's
+        # I/O binding), about half the per-call cost of ``run`` at this size. Not for use from
+        # several threads at once (the runtime calls it from its loop only).
+        self._in = np.zeros((1, self.layout.size), dtype=np.float32)
+        self._out = np.zeros((1, 2), dtype=np.float32)
+        self._io = self.session.io_binding()
+        self._io.bind_cpu_input(self.input_name, self._in)
+        self._io.bind_output(self.output_name, "cpu", 0, np.float32, [1, 2], self._out.ctypes.data)
 
     def batch(self, obs: np.ndarray) -> np.ndarray:
         x = np.ascontiguousarray(obs, dtype=np.float32).reshape(-1, self.layout.size)
         return self.session.run([self.output_name], {self.input_name: x})[0]
 
     def __call__(self, obs: np.ndarray) -> tuple[float, float]:
-        out = self.batch(obs)[0]
-        return float(out[0]), float(out[1])
+        self._in[0] = np.asarray(obs, dtype=np.float32).reshape(self.layout.size)
+        self.session.run_with_iobinding(self._io)
+        return float(self._out[0, 0]), float(self._out[0, 1])
