@@ -54,3 +54,18 @@ def test_demo_rejects_a_bad_goal_file_in_one_line(tmp_path, capsys):
     assert main(["demo", "--goals", str(bad), "--out", str(tmp_path)]) == 2
     err = capsys.readouterr().err.strip()
     assert err.startswith("ugv-stack: error:") and "\n" not in err
+
+
+def test_an_onboard_process_that_dies_before_ready_is_named_by_its_last_error_line():
+    import subprocess
+    import sys
+
+    from ugv_stack.commands.demo_link import _StderrTail, _wait_ready
+    from ugv_stack.errors import UserError
+
+    code = "import sys; print('warming up', file=sys.stderr); sys.exit('error: no such field')"
+    proc = subprocess.Popen(
+        [sys.executable, "-c", code], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+    )
+    with pytest.raises(UserError, match=r"^the onboard process exited: error: no such field$"):
+        _wait_ready(proc, 10.0, _StderrTail(proc))

@@ -32,25 +32,30 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
-def _drain_stderr(proc: subprocess.Popen, keep: int = 50) -> collections.deque:
-    """Read the child's stderr on a thread for as long as it runs (a full pipe would block
-    the child), keeping its last ``keep`` lines for error messages."""
-    tail: collections.deque = collections.deque(maxlen=keep)
+class _StderrTail:
+    """The child's stderr, read on a thread for as long as it runs (a full pipe would block
+    the child); its last ``keep`` lines name what went wrong."""
 
-    def reader() -> None:
-        for line in proc.stderr:
-            tail.append(line.rstrip("\n"))
+    def __init__(self, proc: subprocess.Popen, keep: int = 50) -> None:
+        self._proc = proc
+        self._tail: collections.deque = collections.deque(maxlen=keep)
+        self._thread = threading.Thread(target=self._read, daemon=True)
+        self._thread.start()
 
-    threading.Thread(target=reader, daemon=True).start()
-    return tail
+    def _read(self) -> None:
+        for line in self._proc.stderr:
+            self._tail.append(line.rstrip("\n"))
+
+    def last_line(self, wait_s: float = 2.0) -> str:
+        """The last non-empty line (or the exit status); once the child has exited, waits up
+        to ``wait_s`` for the reader to reach the end of the pipe."""
+        if self._proc.poll() is not None:
+            self._thread.join(timeout=wait_s)
+        lines = [ln for ln in self._tail if ln.strip()]
+        return lines[-1].strip() if lines else str(self._proc.returncode)
 
 
-def _last_error(tail: collections.deque, proc: subprocess.Popen) -> str:
-    lines = [ln for ln in tail if ln.strip()]
-    return lines[-1].strip() if lines else str(proc.returncode)
-
-
-def _wait_ready(proc: subprocess.Popen, timeout_s: float, errors: collections.deque) -> dict:
+def _wait_ready(proc: subprocess.Popen, timeout_s: float, errors: _StderrTail) -> dict:
     """Read the child's stdout until its ``ready`` line (and on, on a thread)."""
     box: dict = {}
 
@@ -70,8 +75,7 @@ def _wait_ready(proc: subprocess.Popen, timeout_s: float, errors: collections.de
     while "ready" not in box:
         if proc.poll() is not None:
             proc.wait()
-            time.sleep(0.2)  # the stderr reader's last lines
-            raise UserError(f"the onboard process exited: {_last_error(errors, proc)}")
+            raise UserError(f"the onboard process exited: {errors.last_line()}")
         if time.monotonic() > deadline:
             proc.kill()
             raise UserError(f"the onboard process was not ready within {timeout_s:.0f} s")
@@ -111,7 +115,7 @@ def run_linked(a, fm, goals) -> int:
     t0 = time.perf_counter()
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
-    errors = _drain_stderr(proc)
+    errors = _StderrTail(proc)
     session = client = follower = None
     try:
         _wait_ready(proc, 60.0, errors)
@@ -192,7 +196,7 @@ def run_linked(a, fm, goals) -> int:
                 proc.kill()
     rep_path = out_dir / "report.json"
     if not rep_path.is_file():
-        raise UserError(f"the onboard process wrote no report ({_last_error(errors, proc)})")
+        raise UserError(f"the onboard process wrote no report ({errors.last_line()})")
     report = json.loads(rep_path.read_text())
     report["link"] = {
         "endpoint": endpoint,

@@ -119,6 +119,25 @@ def small_inv(S: np.ndarray) -> np.ndarray:
     return inv
 
 
+def _wrap(a: float) -> float:
+    """``a`` [rad] wrapped to [-pi, pi)."""
+    return (a + math.pi) % (2.0 * math.pi) - math.pi
+
+
+_wrap_kernel = kernel(_wrap)  # the same, callable from the kernels below
+
+
+@kernel
+def _symmetrised(A):
+    """``(A + A') / 2`` of a square matrix, a new array."""
+    n = A.shape[0]
+    out = np.empty((n, n))
+    for i in range(n):
+        for j in range(n):
+            out[i, j] = 0.5 * (A[i, j] + A[j, i])
+    return out
+
+
 @kernel
 def _motion(x, dt, F, qa, qw, diffusion):
     """The prediction's linearisation at ``x`` over ``dt`` [s]: writes the Jacobian's entries
@@ -164,7 +183,7 @@ def _scalar_update(x, P, j, z, r, gate):
     s = pj[j] + r
     y = z - x[j]
     if j == YAW:
-        y = (y + math.pi) % (2.0 * math.pi) - math.pi
+        y = _wrap_kernel(y)
     if not (s > 0.0 and math.isfinite(s)) or not (y * y / s <= gate):
         return False, x, P
     n = x.shape[0]
@@ -177,11 +196,7 @@ def _scalar_update(x, P, j, z, r, gate):
     for i in range(n):
         for c in range(n):
             A[i, c] = P[i, c] - pj[i] * pj[c] * inv
-    Pn = np.empty((n, n))
-    for i in range(n):
-        for c in range(n):
-            Pn[i, c] = (A[i, c] + A[c, i]) * 0.5
-    return True, xn, Pn
+    return True, xn, _symmetrised(A)
 
 
 @kernel
@@ -195,7 +210,7 @@ def _unwrapped(x, sel, z, yaw_row):
         h = x[sel[i]]
         r = z[i] - h
         if i == yaw_row:
-            r = (r + math.pi) % (2.0 * math.pi) - math.pi
+            r = _wrap_kernel(r)
         out[i, 0] = h + r
     return out
 
@@ -211,12 +226,7 @@ def _gate_and_symmetrise(y, SI, P):
         for j in range(m):
             acc += SI[i, j] * y[j, 0]
         d2 += y[i, 0] * acc
-    n = P.shape[0]
-    out = np.empty((n, n))
-    for i in range(n):
-        for j in range(n):
-            out[i, j] = 0.5 * (P[i, j] + P[j, i])
-    return d2, out
+    return d2, _symmetrised(P)
 
 
 @dataclass
@@ -273,10 +283,6 @@ def _layout(idx: tuple[int, ...]) -> tuple[np.ndarray, np.ndarray, int, float]:
 _LAYOUTS: dict[tuple[int, ...], tuple[np.ndarray, np.ndarray, int, float]] = {
     k: _layout(k) for k in ((X, Y, YAW, V, W), (X, Y, YAW), (V, W), (W,))
 }
-
-
-def _wrap(a: float) -> float:
-    return (a + math.pi) % (2.0 * math.pi) - math.pi
 
 
 def _var(cov: np.ndarray | None, i: int, default_std: float) -> float:

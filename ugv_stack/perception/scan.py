@@ -14,12 +14,16 @@ Sector ``k`` of ``n`` covers robot-frame angles [-fov/2 + k*fov/n, -fov/2 + (k+1
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
+from typing import TypeVar
 
 import numpy as np
 
 from ugv_stack.jit import kernel
 from ugv_stack.messages import Header, Scan
+
+T = TypeVar("T")
 
 SELF_RADIUS_M = 0.06  # returns closer than this to the LiDAR are the robot itself [m]
 UNKNOWN_FRACTION = 0.5  # a sector with more invalid beams than this is unknown
@@ -56,22 +60,32 @@ class CleanScan:
         return pts
 
 
-_trig_cache: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
+_derived_cache: dict[tuple[str, int], tuple[np.ndarray, object]] = {}
+
+
+def per_angle_table(angles: np.ndarray, name: str, compute: Callable[[np.ndarray], T]) -> T:
+    """``compute(angles)``, remembered under ``name`` for the shared read-only angle tables of
+    :func:`beam_angles` (one per scan geometry); computed afresh for any other array."""
+    key = (name, id(angles))
+    hit = _derived_cache.get(key)
+    if hit is not None and hit[0] is angles:
+        return hit[1]  # type: ignore[return-value]
+    value = compute(angles)
+    if not angles.flags.writeable:
+        if len(_derived_cache) >= 4 * _CACHE_SIZE:
+            _derived_cache.clear()
+        _derived_cache[key] = (angles, value)
+    return value
+
+
+def _cos_sin(angles: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    a = np.ascontiguousarray(angles, dtype=np.float64)
+    return np.cos(a), np.sin(a)
 
 
 def _trig(angles: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """numpy's cos and sin of ``angles``, remembered for the shared read-only angle tables of
-    :func:`beam_angles` (one pair per scan geometry)."""
-    hit = _trig_cache.get(id(angles))
-    if hit is not None and hit[0] is angles:
-        return hit[1], hit[2]
-    a = np.ascontiguousarray(angles, dtype=np.float64)
-    cos_a, sin_a = np.cos(a), np.sin(a)
-    if not angles.flags.writeable:
-        if len(_trig_cache) >= _CACHE_SIZE:
-            _trig_cache.clear()
-        _trig_cache[id(angles)] = (angles, cos_a, sin_a)
-    return cos_a, sin_a
+    """numpy's cos and sin of the beam angles (remembered per scan geometry)."""
+    return per_angle_table(angles, "trig", _cos_sin)
 
 
 @kernel

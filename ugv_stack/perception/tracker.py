@@ -41,7 +41,7 @@ from ugv_stack.field import PERSON_RADIUS_M, FieldMap
 from ugv_stack.jit import kernel
 from ugv_stack.messages import Pose2D
 from ugv_stack.perception.ekf import small_inv
-from ugv_stack.perception.scan import CleanScan
+from ugv_stack.perception.scan import CleanScan, per_angle_table
 from ugv_stack.perception.scan import warm_up as scan_warm_up
 
 CLUSTER_GAP_M = 0.25  # neighbouring returns closer than this belong to one object [m]
@@ -259,21 +259,14 @@ def _cluster_kernel(pts, ox, oy, body_radius, gap, wrap):
     return counts, centres, extent
 
 
-_full_circle_cache: dict[int, tuple[np.ndarray, bool]] = {}
+def _full_circle(angles: np.ndarray) -> bool:
+    return bool(len(angles) and (np.ptp(angles) > 2 * math.pi - 0.2))
 
 
 def _spans_full_circle(angles: np.ndarray) -> bool:
-    """Whether the beams cover (nearly) 360 deg, so that clusters wrap; remembered for the
-    shared read-only angle tables of :func:`~ugv_stack.perception.scan.beam_angles`."""
-    hit = _full_circle_cache.get(id(angles))
-    if hit is not None and hit[0] is angles:
-        return hit[1]
-    full = bool(len(angles) and (np.ptp(angles) > 2 * math.pi - 0.2))
-    if not angles.flags.writeable:
-        if len(_full_circle_cache) >= 8:
-            _full_circle_cache.clear()
-        _full_circle_cache[id(angles)] = (angles, full)
-    return full
+    """Whether the beams cover (nearly) 360 deg, so that clusters wrap (remembered per scan
+    geometry)."""
+    return per_angle_table(angles, "full_circle", _full_circle)
 
 
 class _NearestCentre:
