@@ -94,6 +94,11 @@ def test_compiled_line_clear_and_lookahead_equal_their_python_forms():
     assert 30 < blocked < 270
     with pytest.raises(ValueError, match="finite"):
         line_clear(GRID, (np.nan, 1.0), (2.0, 2.0), CLEAR)
+    for bad in ({"step_m": np.nan}, {"step_m": 0.0}, {"skip_m": np.inf}):
+        with pytest.raises(ValueError, match="step_m"):  # a NaN setting would read as clear
+            line_clear(GRID, (2.0, 1.0), (2.0, 3.0), CLEAR, **bad)
+    with pytest.raises(ValueError, match="min_clearance"):
+        line_clear(GRID, (2.0, 1.0), (2.0, 3.0), np.nan)
     for _ in range(100):
         path = np.cumsum(rng.uniform(-0.1, 0.15, (int(rng.integers(1, 120)), 2)), axis=0)
         pos, la = rng.uniform(-1, 3, 2), float(rng.uniform(0.0, 2.0))

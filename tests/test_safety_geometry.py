@@ -190,3 +190,23 @@ def test_ladder_clearance_equals_the_numpy_form(fp):
             i, j = ladder_clearance(fp, poses, len(ladder), steps, centers[sub], radii[sub], 0.1)
             assert far == (i, -1 if j < 0 else int(sub[j]))
     assert {-2, -1, 1} <= seen  # clear, no level good, and a slower level good all occurred
+
+
+def test_compiled_sweeps_refuse_mismatched_shapes_instead_of_reading_past_them():
+    """The kernels do not bound-check; their wrappers must, or a short pose array reads as
+    'clear'."""
+    fp = Footprint()
+    one = np.zeros((1, 3))
+    with pytest.raises(ValueError, match="poses"):
+        ladder_clearance(fp, one, 2, 1, np.zeros((1, 2)), np.full(1, 0.05), 0.1)
+    with pytest.raises(ValueError, match="radii"):
+        ladder_clearance(fp, np.zeros((3, 3)), 2, 1, np.zeros((2, 2)), np.full(1, 0.05), 0.1)
+    with pytest.raises(ValueError, match="poses"):
+        sweep_contacts(fp, np.zeros((0, 3)), np.zeros((1, 2)), 0.0, np.zeros(0), np.zeros(0), 0)
+    with pytest.raises(ValueError, match="arc_s"):
+        sweep_contacts(fp, np.zeros((3, 3)), np.zeros((1, 2)), 0.0, np.zeros(2), np.zeros(3), 0)
+    cmds = np.array([[0.2, 0.0]])
+    with pytest.raises(ValueError, match="times"):
+        arc_gaps((0.0, 0.0, 0.0), cmds, np.zeros(0), np.zeros((1, 3, 2)), np.ones((1, 3)))
+    with pytest.raises(ValueError, match="centres"):
+        arc_gaps((0.0, 0.0, 0.0), cmds, np.zeros(4), np.zeros((1, 3, 2)), np.ones((1, 3)))

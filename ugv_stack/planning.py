@@ -371,10 +371,15 @@ def line_clear(
     """Whether the segment a -> b [m] keeps ``min_clearance`` [m] from every mapped surface
     (grid clearance at samples every ``step_m``), ignoring its first ``skip_m`` (the robot may
     already stand closer than that to a plant). A few dozen samples, early exit; ValueError for
-    a non-finite end point."""
+    a non-finite end point or sampling setting."""
     ax, ay, bx, by = float(a[0]), float(a[1]), float(b[0]), float(b[1])
     if not (math.isfinite(ax) and math.isfinite(ay) and math.isfinite(bx) and math.isfinite(by)):
         raise ValueError(f"line_clear: end points must be finite, got {a!r} -> {b!r}")
+    if not (step_m > 0 and math.isfinite(step_m) and math.isfinite(skip_m + min_clearance)):
+        raise ValueError(
+            f"line_clear: step_m must be positive and finite, skip_m and min_clearance finite, "
+            f"got {step_m!r}, {skip_m!r} and {min_clearance!r}"
+        )
     return _line_clear_kernel(
         grid.clearance,
         ax,

@@ -2,7 +2,7 @@
 
 Frames: poses are (x [m], y [m], yaw [rad]) in whatever planar frame the caller uses (robot
 frame for scan checks, field frame for plant checks); yaw counter-clockwise from +x (REP-103).
-All functions are pure; the distance and gap loops are compiled kernels (numba).
+All functions are pure; the arc, distance and gap loops are compiled kernels (numba).
 
 Unicycle motion under a constant twist (v [m/s], w [rad/s]) from (x0, y0, th0), exact::
 
@@ -127,13 +127,23 @@ def sweep_contacts(
     when its gap is below 0 and below its gap at step 0 (what the robot already overlaps does
     not stop it moving away). Returns (hit (N,), number hit, and the ``k``-th smallest (from 0)
     over the hit points of the arc length ``arc_s`` [m] and the time ``times`` [s] of their
-    first hit; inf when fewer than ``k + 1`` are hit)."""
+    first hit; inf when fewer than ``k + 1`` are hit). ``arc_s`` and ``times`` (K,) are
+    non-decreasing, as :func:`sample_times` gives them; ValueError for mismatched shapes."""
+    poses = np.ascontiguousarray(poses, dtype=np.float64)
+    arc_s = np.ascontiguousarray(arc_s, dtype=np.float64)
+    times = np.ascontiguousarray(times, dtype=np.float64)
+    if poses.ndim != 2 or poses.shape[1] != 3 or not len(poses):
+        raise ValueError(f"sweep_contacts: poses must be (K >= 1, 3), got {poses.shape}")
+    if arc_s.shape != (len(poses),) or times.shape != (len(poses),):
+        raise ValueError(
+            f"sweep_contacts: arc_s {arc_s.shape} and times {times.shape} must be ({len(poses)},)"
+        )
     return _sweep_kernel(
-        np.ascontiguousarray(poses, dtype=np.float64),
+        poses,
         np.ascontiguousarray(points, dtype=np.float64).reshape(-1, 2),
         float(margin),
-        np.ascontiguousarray(arc_s, dtype=np.float64),
-        np.ascontiguousarray(times, dtype=np.float64),
+        arc_s,
+        times,
         int(k),
         *fp.params,
     )
@@ -184,13 +194,24 @@ def ladder_clearance(
     (``centers`` (M, 2), ``radii`` (M,)) and closer than it starts; circles whose centre is
     farther than ``reach`` [m] from the start are not looked at. Returns (-2, -1) when the full
     command is not bad (the other levels are not looked at); else the first good level (-1 if
-    none) and the first circle (index into ``centers``) that makes the full command bad."""
+    none) and the first circle (index into ``centers``) that makes the full command bad.
+    ValueError for mismatched shapes."""
+    poses = np.ascontiguousarray(poses, dtype=np.float64)
+    centers = np.ascontiguousarray(centers, dtype=np.float64).reshape(-1, 2)
+    radii = np.ascontiguousarray(radii, dtype=np.float64)
+    levels, steps = int(levels), int(steps)
+    if levels < 1 or steps < 1 or poses.shape != (1 + levels * steps, 3):
+        raise ValueError(
+            f"ladder_clearance: poses must be (1 + {levels} * {steps}, 3), got {poses.shape}"
+        )
+    if radii.shape != (len(centers),):
+        raise ValueError(f"ladder_clearance: radii {radii.shape} must be ({len(centers)},)")
     return _ladder_kernel(
-        np.ascontiguousarray(poses, dtype=np.float64),
-        int(levels),
-        int(steps),
-        np.ascontiguousarray(centers, dtype=np.float64).reshape(-1, 2),
-        np.ascontiguousarray(radii, dtype=np.float64),
+        poses,
+        levels,
+        steps,
+        centers,
+        radii,
         float(clearance),
         float(reach),
         *fp.params,
@@ -242,41 +263,48 @@ def arc_poses(
 
 
 @kernel
+def _arc_at(x0, y0, th0, c0, s0, v, w, t):
+    """(x, y, heading) reached from (x0, y0, th0) after ``t`` [s] of the constant twist (v, w);
+    ``c0, s0`` are cos and sin of ``th0``. The one arc formula of :func:`arc_poses`,
+    :func:`arc_points` and :func:`arc_gaps`."""
+    th = t * w + th0
+    if abs(w) < W_EPS:
+        return x0 + v * c0 * t, y0 + v * s0 * t, th
+    r = v / w
+    return x0 + r * (math.sin(th) - s0), y0 - r * (math.cos(th) - c0), th
+
+
+@kernel
 def _arc_poses_kernel(x0, y0, th0, v, w, t):
     out = np.empty((t.shape[0], 3))
-    straight = abs(w) < W_EPS
     c0, s0 = math.cos(th0), math.sin(th0)
-    r = v / (1.0 if straight else w)
     for k in range(t.shape[0]):
-        th = t[k] * w + th0
-        out[k, 2] = th
-        if straight:
-            out[k, 0] = x0 + v * c0 * t[k]
-            out[k, 1] = y0 + v * s0 * t[k]
-        else:
-            out[k, 0] = x0 + r * (math.sin(th) - s0)
-            out[k, 1] = y0 - r * (math.cos(th) - c0)
+        out[k, 0], out[k, 1], out[k, 2] = _arc_at(x0, y0, th0, c0, s0, v, w, t[k])
     return out
 
 
 def arc_points(pose: tuple[float, float, float], cmds: np.ndarray, times: np.ndarray) -> np.ndarray:
     """Positions (M, K, 2) [m] reached at ``times`` (K,) [s] under each constant twist of
-    ``cmds`` (M, 2) = (v [m/s], w [rad/s]): :func:`arc_poses` for many commands at once, the
-    same arithmetic (so the same numbers), without the headings."""
+    ``cmds`` (M, 2) = (v [m/s], w [rad/s]): :func:`arc_poses` for many commands at once (the
+    same formula, so the same numbers), without the headings."""
     x0, y0, th0 = (float(p) for p in pose)
-    c = np.asarray(cmds, dtype=np.float64).reshape(-1, 2)
-    t = np.asarray(times, dtype=np.float64)[None, :]
-    v, w = c[:, :1], c[:, 1:]
-    th = t * w + th0  # (M, K)
-    straight = np.abs(w) < W_EPS
-    r = v / np.where(straight, 1.0, w)
-    out = np.empty((len(c), t.shape[1], 2))
-    out[..., 0] = np.where(
-        straight, x0 + v * math.cos(th0) * t, x0 + r * (np.sin(th) - math.sin(th0))
+    return _arc_points_kernel(
+        x0,
+        y0,
+        th0,
+        np.ascontiguousarray(cmds, dtype=np.float64).reshape(-1, 2),
+        np.ascontiguousarray(times, dtype=np.float64).reshape(-1),
     )
-    out[..., 1] = np.where(
-        straight, y0 + v * math.sin(th0) * t, y0 - r * (np.cos(th) - math.cos(th0))
-    )
+
+
+@kernel
+def _arc_points_kernel(x0, y0, th0, cmds, t):
+    out = np.empty((cmds.shape[0], t.shape[0], 2))
+    c0, s0 = math.cos(th0), math.sin(th0)
+    for m in range(cmds.shape[0]):
+        for k in range(t.shape[0]):
+            x, y, _ = _arc_at(x0, y0, th0, c0, s0, cmds[m, 0], cmds[m, 1], t[k])
+            out[m, k, 0], out[m, k, 1] = x, y
     return out
 
 
@@ -290,16 +318,33 @@ def arc_gaps(
     """(M, T) smallest gap [m] between the points that each constant twist of ``cmds`` (M, 2)
     reaches from ``pose`` at ``times`` (K,) [s] (as :func:`arc_points`) and T moving circles:
     ``centres`` (T, >= K, 2) [m] and radii ``reach`` (T, >= K) [m] at the same times (the first
-    K columns are used). A NaN gap counts as -inf (a malformed prediction fails closed)."""
+    K columns are used). A NaN gap counts as -inf (a malformed prediction fails closed);
+    ValueError for no times or mismatched shapes."""
     x0, y0, th0 = (float(p) for p in pose)
+    times = np.ascontiguousarray(times, dtype=np.float64)
+    centres = np.ascontiguousarray(centres, dtype=np.float64)
+    reach = np.ascontiguousarray(reach, dtype=np.float64)
+    k = len(times)
+    if times.ndim != 1 or not k:
+        raise ValueError(f"arc_gaps: times must be (K >= 1,), got {times.shape}")
+    if (
+        centres.ndim != 3
+        or centres.shape[2] != 2
+        or reach.shape != centres.shape[:2]
+        or centres.shape[1] < k
+    ):
+        raise ValueError(
+            f"arc_gaps: centres {centres.shape} and reach {reach.shape} must be "
+            f"(T, >= {k}, 2) and (T, >= {k})"
+        )
     return _gaps_kernel(
         x0,
         y0,
         th0,
         np.ascontiguousarray(cmds, dtype=np.float64).reshape(-1, 2),
-        np.ascontiguousarray(times, dtype=np.float64),
-        np.ascontiguousarray(centres, dtype=np.float64),
-        np.ascontiguousarray(reach, dtype=np.float64),
+        times,
+        centres,
+        reach,
     )
 
 
@@ -308,16 +353,8 @@ def _gaps_kernel(x0, y0, th0, cmds, times, centres, reach):
     c0, s0 = math.cos(th0), math.sin(th0)
     out = np.full((cmds.shape[0], centres.shape[0]), np.inf)
     for m in range(cmds.shape[0]):
-        v, w = cmds[m, 0], cmds[m, 1]
-        straight = abs(w) < W_EPS
-        r = v / (1.0 if straight else w)
         for k in range(times.shape[0]):
-            t = times[k]
-            if straight:
-                x, y = x0 + v * c0 * t, y0 + v * s0 * t
-            else:
-                th = t * w + th0
-                x, y = x0 + r * (math.sin(th) - s0), y0 - r * (math.cos(th) - c0)
+            x, y, _ = _arc_at(x0, y0, th0, c0, s0, cmds[m, 0], cmds[m, 1], times[k])
             for j in range(centres.shape[0]):
                 g = math.hypot(x - centres[j, k, 0], y - centres[j, k, 1]) - reach[j, k]
                 if math.isnan(g):
