@@ -308,3 +308,53 @@ def test_a_buffer_too_large_for_memory_is_a_user_error(tmp_path):
     with pytest.raises(UserError) as e:
         _train(tmp_path, "ddpg", 10, overrides={"buffer_size": 10**12})
     assert str(e.value) == "--set buffer_size: 1000000000000 transitions do not fit in memory"
+
+
+def test_layer_norm_networks_train_resume_and_export_with_parity(tmp_path):
+    """``--set layer_norm=true``: LayerNorm inside every hidden layer of actor and critics;
+    the checkpoint remembers it, so resume and export rebuild the same networks."""
+    from ugv_stack.policy.export import export
+
+    tr, ck = _train(
+        tmp_path, "td3", 150, n_obs=44, overrides={"learning_starts": 50, "layer_norm": True}
+    )
+    assert any(isinstance(m, torch.nn.LayerNorm) for m in tr.agent.actor.modules())
+    assert any(isinstance(m, torch.nn.LayerNorm) for m in tr.agent.critic1.modules())
+    assert load_checkpoint(ck)["config"]["layer_norm"] is True
+    card = export(ck, tmp_path / "ln.onnx")
+    assert card["parity_max_abs_diff"] <= 1e-5
+    obs = np.random.default_rng(2).uniform(0, 1, (200, 44)).astype(np.float32)
+    with torch.no_grad():
+        a = tr.agent.actor(torch.from_numpy(obs)).numpy()
+    ref = np.column_stack([(a[:, 0] + 1) / 2 * 0.22, a[:, 1] * 2.0])
+    assert np.abs(OnnxPolicy(tmp_path / "ln.onnx").batch(obs) - ref).max() <= 1e-5
+    spec = TrainSpec(n_workers=0, resume=str(ck), steps=50, out=str(tmp_path / "td3"))
+    tr2 = Trainer(spec, env_fns=[lambda: PointGoal(44)], progress=False)
+    assert tr2.cfg.layer_norm and any(
+        isinstance(m, torch.nn.LayerNorm) for m in tr2.agent.critic2.modules()
+    )
+
+
+def test_init_and_resume_keep_the_networks_of_a_run_without_layer_norm(tmp_path):
+    """Checkpoints of plain networks (every run before the option, the shipped model's) go on
+    as plain networks under --init and --resume, whatever the preset's default."""
+    assert TD3Config().layer_norm and not TD3Config.preset("paper").layer_norm
+    _, ck = _train(
+        tmp_path, "td3", 100, n_obs=44, overrides={"learning_starts": 50, "layer_norm": False}
+    )
+    spec = TrainSpec(
+        n_workers=0, algo="td3", seed=1, init=str(ck), steps=50, out=str(tmp_path / "init"),
+        overrides=dict(TOY, learning_starts=50),
+    )  # fmt: skip
+    tr = Trainer(spec, env_fns=[lambda: PointGoal(44)], progress=False)
+    assert not tr.cfg.layer_norm and tr.init_weights
+    assert not any(isinstance(m, torch.nn.LayerNorm) for m in tr.agent.actor.modules())
+    old = torch.load(ck, weights_only=False)
+    del old["config"]["layer_norm"]  # as a checkpoint written before the option
+    torch.save(old, tmp_path / "old.pt")
+    tr2 = Trainer(
+        TrainSpec(n_workers=0, resume=str(tmp_path / "old.pt"), steps=50, out=str(tmp_path / "r")),
+        env_fns=[lambda: PointGoal(44)],
+        progress=False,
+    )
+    assert not tr2.cfg.layer_norm

@@ -12,10 +12,11 @@ none), and with the same 4 environments train_freq 1 step x gradient_steps 2, i.
 per environment step (default 1 step x 1 with one env). lr 1e-3, batch 256, gamma 0.99, tau
 0.005, buffer 1M, policy delay 2, target noise 0.2 / clip 0.5 are SB3's defaults and ours alike.
 Rewards reach SB3 multiplied by ``--sb3-reward-scale`` (default ours, 0.1) through a wrapper;
-SB3's TD3 has no gradient clipping (ours clips at 10) and steps its environments in-process
-between updates (ours overlaps a simulator process with the learner). Both learners use one
-torch thread by default (``--sb3-threads``; on this 2-core CPU two threads made SB3's actor
-forward about 5x slower while another process ran).
+SB3's TD3 has no gradient clipping (ours clips at 10), no saturation penalty and no LayerNorm
+in its MLPs (none is a knob of its TD3 policy; ours has LayerNorm after every hidden layer),
+and steps its environments in-process between updates (ours overlaps a simulator process with
+the learner). Both learners use one torch thread by default (``--sb3-threads``; on this 2-core
+CPU two threads made SB3's actor forward about 5x slower while another process ran).
 """
 
 from __future__ import annotations

@@ -54,10 +54,12 @@ START_SUCCESS = 0.5  # convergence starts: trailing success rate at least this
 # Per-preset settings for the plane on top of the learner's preset (``--set`` overrides win).
 # One environment, as the paper trains. ``paper``: learning starts after 100 transitions, as the
 # authors' 2-D TD3 code (their DDPG starts after one batch, 64); the preset's 25 000 random
-# warm-up steps come from the 3-D code base and would be 250 random episodes here.
+# warm-up steps come from the 3-D code base and would be 250 random episodes here. ``fast``
+# keeps plain networks for both learners (TD3's ``fast`` preset has LayerNorm, DDPG's not), so
+# the comparison is of the algorithms alone, as recorded in BENCHMARKS.md.
 PLANE_OVERRIDES: dict[str, dict[str, Any]] = {
     "paper": {"n_envs": 1, "learning_starts": 100},
-    "fast": {"n_envs": 1},
+    "fast": {"n_envs": 1, "layer_norm": False},
 }
 
 

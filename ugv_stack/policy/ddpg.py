@@ -28,6 +28,7 @@ class DDPGConfig:
     buffer_size: int = 1_000_000  # replay capacity [transitions]
     batch_size: int = 256  # minibatch size
     hidden: tuple[int, ...] = (128, 128)  # actor and critic hidden widths
+    layer_norm: bool = False  # LayerNorm after each hidden Linear (actor and critics)
     ou_sigma: float = 0.2  # Ornstein-Uhlenbeck noise scale (normalised action)
     ou_theta: float = 0.15  # Ornstein-Uhlenbeck mean reversion per step
     learning_starts: int = 5_000  # warm-up before learning [env steps] ...
@@ -77,8 +78,8 @@ class DDPG:
         self.cfg = cfg
         self.n_obs, self.n_act = n_obs, n_act
         torch.manual_seed(seed)
-        self.actor = Actor(n_obs, n_act, cfg.hidden)
-        self.critic = Critic(n_obs, n_act, cfg.hidden)
+        self.actor = Actor(n_obs, n_act, cfg.hidden, cfg.layer_norm)
+        self.critic = Critic(n_obs, n_act, cfg.hidden, cfg.layer_norm)
         self.actor_t = copy.deepcopy(self.actor)
         self.critic_t = copy.deepcopy(self.critic)
         # fused Adam, as TD3's

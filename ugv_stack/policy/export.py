@@ -27,7 +27,7 @@ PARITY_TOL = 1e-5
 def actor_from_checkpoint(ck: dict) -> tuple[ScaledActor, ObservationLayout]:
     layout = ObservationLayout(**ck.get("layout", {})) if ck.get("layout") else ObservationLayout()
     hidden = tuple(ck["config"]["hidden"])
-    actor = Actor(ck["n_obs"], 2, hidden)
+    actor = Actor(ck["n_obs"], 2, hidden, bool(ck["config"].get("layer_norm", False)))
     actor.load_state_dict(ck["agent"]["actor"])
     model = ScaledActor(actor, layout.v_max, layout.w_max).eval()
     return model, layout

@@ -10,11 +10,12 @@ import torch
 from torch import nn
 
 
-def mlp(n_in: int, n_out: int, hidden: tuple[int, ...]) -> nn.Sequential:
+def mlp(n_in: int, n_out: int, hidden: tuple[int, ...], layer_norm: bool = False) -> nn.Sequential:
+    """Linear -> [LayerNorm] -> ReLU per hidden width, then a linear output layer."""
     layers: list[nn.Module] = []
     last = n_in
     for h in hidden:
-        layers += [nn.Linear(last, h), nn.ReLU()]
+        layers += [nn.Linear(last, h), *([nn.LayerNorm(h)] if layer_norm else []), nn.ReLU()]
         last = h
     layers.append(nn.Linear(last, n_out))
     return nn.Sequential(*layers)
@@ -23,9 +24,11 @@ def mlp(n_in: int, n_out: int, hidden: tuple[int, ...]) -> nn.Sequential:
 class Actor(nn.Module):
     """obs (B, n_obs) -> action (B, n_act) in [-1, 1]."""
 
-    def __init__(self, n_obs: int, n_act: int, hidden: tuple[int, ...]) -> None:
+    def __init__(
+        self, n_obs: int, n_act: int, hidden: tuple[int, ...], layer_norm: bool = False
+    ) -> None:
         super().__init__()
-        self.net = mlp(n_obs, n_act, hidden)
+        self.net = mlp(n_obs, n_act, hidden, layer_norm)
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
         return torch.tanh(self.net(obs))
@@ -58,9 +61,11 @@ def policy_loss(
 class Critic(nn.Module):
     """(obs, action) -> Q (B, 1)."""
 
-    def __init__(self, n_obs: int, n_act: int, hidden: tuple[int, ...]) -> None:
+    def __init__(
+        self, n_obs: int, n_act: int, hidden: tuple[int, ...], layer_norm: bool = False
+    ) -> None:
         super().__init__()
-        self.net = mlp(n_obs + n_act, 1, hidden)
+        self.net = mlp(n_obs + n_act, 1, hidden, layer_norm)
 
     def forward(self, obs: torch.Tensor, act: torch.Tensor) -> torch.Tensor:
         return self.net(torch.cat([obs, act], dim=1))

@@ -17,7 +17,12 @@ Presets (see also BENCHMARKS.md):
   in a second process while the learner updates (sim and learner overlapped). It also adds a
   penalty on the actor's pre-tanh outputs beyond +/-3 (``sat_penalty``): without it the random
   warm-up left the actor on some seeds so deep in tanh saturation (pre-tanh about -16 for v)
-  that its gradient was exactly zero and the robot stood still for the rest of the run.
+  that its gradient was exactly zero and the robot stood still for the rest of the run. And
+  LayerNorm after every hidden layer of the actor and the critics (``layer_norm``): with the
+  penalty alone, the static stage still stalled on some seeds (seeds 1 and 3: 3 % and 0 % of
+  the last 100 training episodes succeeded after 6 minutes, with LayerNorm 20 % and 53 %;
+  BENCHMARKS.md). Checkpoints without it (every run before it, the shipped model's lineage)
+  stay plain under ``--init`` and ``--resume``.
 
 ``warmup = "heuristic"`` (off in both presets) fills the warm-up with the heading heuristic's
 actions plus noise instead of uniform random ones; on seed 3 it did not help within 5 minutes
@@ -47,6 +52,7 @@ class TD3Config:
     buffer_size: int = 1_000_000  # replay capacity [transitions]
     batch_size: int = 256  # minibatch size
     hidden: tuple[int, ...] = (128, 128)  # actor and critic hidden widths
+    layer_norm: bool = True  # LayerNorm after each hidden Linear (actor and critics)
     policy_delay: int = 2  # actor and targets update every N critic updates
     target_noise: float = 0.2  # target policy smoothing noise std (normalised action)
     noise_clip: float = 0.5  # clip of the smoothing noise
@@ -80,6 +86,7 @@ class TD3Config:
                 reward_scale=1.0,
                 grad_clip=0.0,
                 sat_penalty=0.0,
+                layer_norm=False,
             )
         raise ValueError(f"unknown TD3 preset {name!r}; expected 'fast' or 'paper'")
 
@@ -98,9 +105,9 @@ class TD3:
         self.cfg = cfg
         self.n_obs, self.n_act = n_obs, n_act
         torch.manual_seed(seed)
-        self.actor = Actor(n_obs, n_act, cfg.hidden)
-        self.critic1 = Critic(n_obs, n_act, cfg.hidden)
-        self.critic2 = Critic(n_obs, n_act, cfg.hidden)
+        self.actor = Actor(n_obs, n_act, cfg.hidden, cfg.layer_norm)
+        self.critic1 = Critic(n_obs, n_act, cfg.hidden, cfg.layer_norm)
+        self.critic2 = Critic(n_obs, n_act, cfg.hidden, cfg.layer_norm)
         self.actor_t = copy.deepcopy(self.actor)
         self.critic1_t = copy.deepcopy(self.critic1)
         self.critic2_t = copy.deepcopy(self.critic2)

@@ -259,6 +259,12 @@ class Trainer:
             for k, v in resume["config"].items():
                 if hasattr(self.cfg, k):
                     setattr(self.cfg, k, tuple(v) if k == "hidden" else v)
+            # checkpoints from before the option had plain networks
+            self.cfg.layer_norm = bool(resume["config"].get("layer_norm", False))
+        elif spec.init and "layer_norm" not in spec.overrides:
+            # the networks --init continues: with LayerNorm or without, as that run had them
+            init_cfg = load_checkpoint(spec.init).get("config", {})
+            self.cfg.layer_norm = bool(init_cfg.get("layer_norm", False))
         n_envs = self.cfg.n_envs
         if self.cfg.warmup not in WARMUPS:
             raise UserError(
