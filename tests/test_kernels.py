@@ -32,6 +32,7 @@ kernels = {
     "sweep": geometry._sweep_kernel,
     "ladder": geometry._ladder_kernel,
     "arc": geometry._arc_poses_kernel,
+    "arc_points": geometry._arc_points_kernel,
     "predict": supervisor._predict_kernel,
     "follow": walkways._follow_kernel,
     "motion": ekf._motion,

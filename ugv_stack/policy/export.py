@@ -16,7 +16,7 @@ import torch
 
 from ugv_stack.errors import UserError
 from ugv_stack.policy.card import write_card
-from ugv_stack.policy.nets import Actor, ScaledActor
+from ugv_stack.policy.nets import Actor, ScaledActor, checkpoint_layer_norm
 from ugv_stack.policy.observation import ObservationLayout
 from ugv_stack.policy.onnx_runner import OnnxPolicy
 from ugv_stack.policy.train import load_checkpoint
@@ -27,7 +27,7 @@ PARITY_TOL = 1e-5
 def actor_from_checkpoint(ck: dict) -> tuple[ScaledActor, ObservationLayout]:
     layout = ObservationLayout(**ck.get("layout", {})) if ck.get("layout") else ObservationLayout()
     hidden = tuple(ck["config"]["hidden"])
-    actor = Actor(ck["n_obs"], 2, hidden, bool(ck["config"].get("layer_norm", False)))
+    actor = Actor(ck["n_obs"], 2, hidden, checkpoint_layer_norm(ck))
     actor.load_state_dict(ck["agent"]["actor"])
     model = ScaledActor(actor, layout.v_max, layout.w_max).eval()
     return model, layout

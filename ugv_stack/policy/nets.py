@@ -88,6 +88,11 @@ class ScaledActor(nn.Module):
         return self.actor(obs) * self.scale + self.offset
 
 
+def checkpoint_layer_norm(ck: dict) -> bool:
+    """Whether a checkpoint's networks have LayerNorm (those written before the option: no)."""
+    return bool(ck.get("config", {}).get("layer_norm", False))
+
+
 def widen_observation(agent_state: dict, n_old: int, n_new: int) -> dict:
     """Agent weights for an observation extended from ``n_old`` to ``n_new`` entries at its end.
 

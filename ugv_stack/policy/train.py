@@ -32,7 +32,7 @@ from ugv_stack.errors import UserError
 from ugv_stack.policy.buffer import ReplayBuffer
 from ugv_stack.policy.card import CONFLICT_LIMITS
 from ugv_stack.policy.ddpg import DDPG, DDPGConfig
-from ugv_stack.policy.nets import widen_observation
+from ugv_stack.policy.nets import checkpoint_layer_norm, widen_observation
 from ugv_stack.policy.noise import GaussianNoise, OrnsteinUhlenbeckNoise
 from ugv_stack.policy.observation import DEFAULT_LAYOUT, ObservationLayout
 from ugv_stack.policy.splits import TRAIN_FIELD_SEEDS
@@ -241,6 +241,7 @@ class Trainer:
         self.ck_dir.mkdir(parents=True, exist_ok=True)
         self.progress = progress
         resume = load_checkpoint(spec.resume) if spec.resume else None
+        init = load_checkpoint(spec.init) if spec.init and resume is None else None
         if resume is not None:
             old = TrainSpec(**resume["spec"])
             spec.algo, spec.mode, spec.preset, spec.seed = old.algo, old.mode, old.preset, old.seed
@@ -259,12 +260,10 @@ class Trainer:
             for k, v in resume["config"].items():
                 if hasattr(self.cfg, k):
                     setattr(self.cfg, k, tuple(v) if k == "hidden" else v)
-            # checkpoints from before the option had plain networks
-            self.cfg.layer_norm = bool(resume["config"].get("layer_norm", False))
-        elif spec.init and "layer_norm" not in spec.overrides:
+            self.cfg.layer_norm = checkpoint_layer_norm(resume)
+        elif init is not None and "layer_norm" not in spec.overrides:
             # the networks --init continues: with LayerNorm or without, as that run had them
-            init_cfg = load_checkpoint(spec.init).get("config", {})
-            self.cfg.layer_norm = bool(init_cfg.get("layer_norm", False))
+            self.cfg.layer_norm = checkpoint_layer_norm(init)
         n_envs = self.cfg.n_envs
         if self.cfg.warmup not in WARMUPS:
             raise UserError(
@@ -312,8 +311,8 @@ class Trainer:
         if resume is not None:
             self.agent.load_state_dict(resume["agent"])
             self.lineage_base = float(resume.get("lineage_base_s", 0.0))
-        elif spec.init:
-            ck = load_checkpoint(spec.init)
+        elif init is not None:
+            ck = init
             if ck["algo"] != spec.algo:
                 raise UserError(f"--init: checkpoint is {ck['algo']}, not {spec.algo}")
             n_old = int(ck.get("n_obs", n_obs))
