@@ -56,6 +56,10 @@ def test_sb3_hyperparameters_match_the_fast_preset():
     assert (hp["learning_rate"], hp["gamma"], hp["tau"]) == (1e-3, 0.99, 0.005)
     assert hp["learning_starts"] == 5000 and hp["action_noise_sigma"] == 0.1
     assert set(changed) == {"learning_starts", "gradient_steps", "net_arch", "action_noise_sigma"}
+    assert "n_steps" not in hp  # one-step returns: nothing passed, any SB3 >= 2.3 takes it
+    cfg.n_step = 3
+    hp, changed = bench_sb3.sb3_hyperparameters(cfg, cfg.n_envs)
+    assert hp["n_steps"] == 3 and changed["n_steps"] == [1, 3]
 
 
 def test_schedule_time_to_and_ratio():

@@ -12,22 +12,12 @@ import pytest
 import torch
 
 sys.path.insert(0, str(Path(__file__).parent))
-from toy_env import PointGoal, evaluate  # noqa: E402
+from toy_env import TOY, PointGoal, evaluate  # noqa: E402
 
 from ugv_stack.errors import ModelError, UserError  # noqa: E402
 from ugv_stack.policy.onnx_runner import OnnxPolicy  # noqa: E402
 from ugv_stack.policy.td3 import TD3, TD3Config  # noqa: E402
 from ugv_stack.policy.train import Trainer, TrainSpec, load_checkpoint  # noqa: E402
-
-TOY = {
-    "hidden": [64, 64],
-    "batch_size": 128,
-    "learning_starts": 300,
-    "updates_per_step": 1.0,
-    "n_envs": 1,
-    "reward_scale": 1.0,
-    "buffer_size": 20000,
-}
 
 
 def _train(tmp_path, algo, steps, n_obs=4, **kw):

@@ -9,6 +9,17 @@ from __future__ import annotations
 import gymnasium as gym
 import numpy as np
 
+# Trainer overrides that fit the toy task: small networks, a short warm-up, one environment.
+TOY = {
+    "hidden": [64, 64],
+    "batch_size": 128,
+    "learning_starts": 300,
+    "updates_per_step": 1.0,
+    "n_envs": 1,
+    "reward_scale": 1.0,
+    "buffer_size": 20000,
+}
+
 
 class PointGoal(gym.Env):
     def __init__(self, n_obs: int = 4) -> None:

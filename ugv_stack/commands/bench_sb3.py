@@ -243,6 +243,8 @@ def sb3_hyperparameters(cfg, n_envs: int) -> tuple[dict, dict]:
         "net_arch": [400, 300],
         "action_noise_sigma": None,
     }
+    if cfg.n_step != 1:  # SB3 has n-step returns since 2.6 (``n_steps``); passed only when used
+        kw["n_steps"], defaults["n_steps"] = cfg.n_step, 1
     changed = {k: [defaults[k], v] for k, v in kw.items() if defaults[k] != v}
     return kw, changed
 
@@ -259,6 +261,7 @@ def train_sb3(
     threads: int,
 ) -> dict:
     import functools
+    import inspect
 
     import numpy as np
     import torch
@@ -275,6 +278,8 @@ def train_sb3(
     hp, changed = sb3_hyperparameters(cfg, n_envs)
     fns = [functools.partial(_sb3_env, farm_env_kwargs(spec), reward_scale) for _ in range(n_envs)]
     venv = SubprocVecEnv(fns, start_method="spawn") if vec == "subproc" else DummyVecEnv(fns)
+    if "n_steps" in hp and "n_steps" not in inspect.signature(TD3.__init__).parameters:
+        raise UserError("--set n_step: this Stable-Baselines3 has no n-step returns (2.6 or later)")
     sigma = hp.pop("action_noise_sigma")
     net_arch = hp.pop("net_arch")
     model = TD3(

@@ -25,6 +25,7 @@ class DDPGConfig:
     critic_lr: float = 1e-3  # critic Adam learning rate
     tau: float = 0.005  # target network Polyak factor
     gamma: float = 0.99  # discount per 0.1 s control step
+    n_step: int = 1  # steps summed in each return before bootstrapping (1 = plain TD)
     buffer_size: int = 1_000_000  # replay capacity [transitions]
     batch_size: int = 256  # minibatch size
     hidden: tuple[int, ...] = (128, 128)  # actor and critic hidden widths
@@ -96,7 +97,8 @@ class DDPG:
         cfg = self.cfg
         obs, act, rew, nxt, done = (batch[k] for k in ("obs", "act", "rew", "next_obs", "done"))
         with torch.no_grad():
-            target = rew * cfg.reward_scale + cfg.gamma * (1.0 - done) * self.critic_t(
+            disc = batch.get("disc", cfg.gamma)  # gamma^m for m-step returns
+            target = rew * cfg.reward_scale + disc * (1.0 - done) * self.critic_t(
                 nxt, self.actor_t(nxt)
             )
         q = self.critic(obs, act)

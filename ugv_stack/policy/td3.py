@@ -27,6 +27,10 @@ Presets (see also BENCHMARKS.md):
 ``warmup = "heuristic"`` (off in both presets) fills the warm-up with the heading heuristic's
 actions plus noise instead of uniform random ones; on seed 3 it did not help within 5 minutes
 (BENCHMARKS.md).
+
+``n_step`` (1 in both presets: plain one-step TD) sums that many discounted rewards before
+bootstrapping (:class:`ugv_stack.policy.buffer.NStepAdder`; DDPG has it too), so a contact's
+penalty reaches the commands that led to it in fewer updates.
 """
 
 from __future__ import annotations
@@ -49,6 +53,7 @@ class TD3Config:
     critic_lr: float = 1e-3  # critic Adam learning rate
     tau: float = 0.005  # target network Polyak factor
     gamma: float = 0.99  # discount per 0.1 s control step
+    n_step: int = 1  # steps summed in each return before bootstrapping (1 = plain TD)
     buffer_size: int = 1_000_000  # replay capacity [transitions]
     batch_size: int = 256  # minibatch size
     hidden: tuple[int, ...] = (128, 128)  # actor and critic hidden widths
@@ -137,7 +142,8 @@ class TD3:
             )
             next_act = (self.actor_t(nxt) + noise).clamp(-1.0, 1.0)
             q_next = torch.min(self.critic1_t(nxt, next_act), self.critic2_t(nxt, next_act))
-            target = rew * cfg.reward_scale + cfg.gamma * (1.0 - done) * q_next
+            disc = batch.get("disc", cfg.gamma)  # gamma^m for m-step returns
+            target = rew * cfg.reward_scale + disc * (1.0 - done) * q_next
         q1, q2 = self.critic1(obs, act), self.critic2(obs, act)
         critic_loss = F.mse_loss(q1, target) + F.mse_loss(q2, target)
         self.critic_opt.zero_grad(set_to_none=True)

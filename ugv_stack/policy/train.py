@@ -29,7 +29,7 @@ import numpy as np
 import torch
 
 from ugv_stack.errors import UserError
-from ugv_stack.policy.buffer import ReplayBuffer
+from ugv_stack.policy.buffer import NStepAdder, ReplayBuffer
 from ugv_stack.policy.card import CONFLICT_LIMITS
 from ugv_stack.policy.ddpg import DDPG, DDPGConfig
 from ugv_stack.policy.nets import checkpoint_layer_norm, widen_observation
@@ -158,7 +158,7 @@ def algo_config(spec: TrainSpec):
 # or grad_clip; learning_starts 0 = learn from the first full batch).
 _POSITIVE = {
     "actor_lr", "critic_lr", "tau", "gamma", "buffer_size", "batch_size", "hidden",
-    "policy_delay", "n_envs", "reward_scale", "updates_per_step",
+    "policy_delay", "n_envs", "reward_scale", "updates_per_step", "n_step",
 }  # fmt: skip
 _AT_MOST_ONE = {"tau", "gamma"}  # in (0, 1]
 
@@ -332,14 +332,20 @@ class Trainer:
             self.init_weights = True
             self.lineage_base = float(ck.get("lineage_wall_s", ck.get("wall_s", 0.0)))
         try:
-            self.buffer = ReplayBuffer(self.cfg.buffer_size, n_obs, self.n_act)
+            n_step = self.cfg.n_step
+            self.buffer = ReplayBuffer(self.cfg.buffer_size, n_obs, self.n_act, n_step > 1)
         except (MemoryError, ValueError):  # numpy: MemoryError, or ValueError when too big
             self.envs.close()
             raise UserError(
                 f"--set buffer_size: {self.cfg.buffer_size} transitions do not fit in memory"
             ) from None
+        self.nstep = NStepAdder(self.buffer, n_envs, n_step, self.cfg.gamma) if n_step > 1 else None
         if resume is not None and (Path(spec.resume).parent / "buffer.npz").is_file():
-            self.buffer.load(Path(spec.resume).parent / "buffer.npz")
+            try:
+                self.buffer.load(Path(spec.resume).parent / "buffer.npz")
+            except ValueError as e:
+                self.envs.close()
+                raise UserError(f"--resume: {e}") from None
         shape = (n_envs, self.n_act)
         if spec.algo == "ddpg":
             self.noise = OrnsteinUhlenbeckNoise(
@@ -480,7 +486,10 @@ class Trainer:
                         self.agent.update({k: torch.from_numpy(v) for k, v in b.items()})
                         update_credit -= 1.0
                 nxt, rew, term, trunc, finals, episodes = self.envs.step_wait()
-                self.buffer.add(obs, act, rew, finals, term.astype(np.float32))
+                if self.nstep is not None:
+                    self.nstep.add(obs, act, rew, finals, term, trunc)
+                else:
+                    self.buffer.add(obs, act, rew, finals, term.astype(np.float32))
                 self.env_steps += len(obs)
                 steps_this_run += len(obs)
                 obs = nxt
