@@ -3,12 +3,15 @@ no work started. Each case here is one a person made or could make."""
 
 from __future__ import annotations
 
+import importlib.metadata as md
+import re
 import signal
+from pathlib import Path
 
 import pytest
 import torch
 
-from ugv_stack.cli import main
+from ugv_stack.cli import EXTRA_OF, main
 from ugv_stack.commands import argtypes
 from ugv_stack.commands.demo import demo_status
 
@@ -321,3 +324,36 @@ def test_a_missing_package_is_one_line_naming_what_to_install(package, extra):
     assert out.returncode == 1 and "Traceback" not in err, err
     assert len(err.splitlines()) == 1 and err.startswith("ugv-stack: error:"), err
     assert repr(package) in err and extra in err, err
+
+
+def _dist_key(name: str) -> str:
+    """A distribution's name as PEP 503 normalises it ("stable_baselines3" = "stable-baselines3")."""
+    return re.sub(r"[-_.]+", "-", name).lower()
+
+
+def test_the_missing_package_hint_agrees_with_pyproject_s_extras():
+    """``cli.EXTRA_OF`` (import name -> extra, written by hand because import names are not
+    distribution names) names, for each optional package, the extra that pyproject.toml lists it
+    in, and leads to every installed package of the extras by one of its import names."""
+    tomllib = pytest.importorskip("tomllib")  # Python 3.11+
+    extras = tomllib.loads((Path(__file__).parents[1] / "pyproject.toml").read_text())["project"][
+        "optional-dependencies"
+    ]
+    extra_of_dist = {
+        _dist_key(re.split(r"[<>=!~\[; ]", req, maxsplit=1)[0]): extra
+        for extra, reqs in extras.items()
+        if extra != "dev"
+        for req in reqs
+        if not req.startswith("ugv-stack")
+    }
+    dists_of_import = md.packages_distributions()
+    for name, extra in EXTRA_OF.items():
+        dists = {_dist_key(d) for d in dists_of_import.get(name, [name])}
+        assert {extra_of_dist.get(d) for d in dists} == {extra}, (name, extra, dists)
+    names_of_dist: dict[str, set[str]] = {}
+    for name, dists in dists_of_import.items():
+        for d in dists:
+            names_of_dist.setdefault(_dist_key(d), set()).add(name)
+    for d, extra in extra_of_dist.items():
+        if d in names_of_dist:  # installed: one of its import names leads to its extra
+            assert any(EXTRA_OF.get(n) == extra for n in names_of_dist[d]), (d, extra)
