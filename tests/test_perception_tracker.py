@@ -156,7 +156,7 @@ def test_bucketed_nearest_centre_matches_the_kd_tree():
     fm = load_field("deploy/fields/demo_field.yaml")
     rng = np.random.default_rng(1)
     for centers in (fm.static_circles()[0], rng.uniform(0, 10, (200, 2)), np.zeros((1, 2))):
-        tree, grid = cKDTree(centers), _NearestCentre(centers, 0.05, 1.5)
+        tree, grid = cKDTree(centers), _NearestCentre(centers, 1.5)
         radii = rng.uniform(0.05, 0.3, len(centers))
         for _ in range(50):
             bound = float(rng.uniform(0.05, 1.5))
@@ -170,7 +170,9 @@ def test_bucketed_nearest_centre_matches_the_kd_tree():
             hit = np.zeros(len(pts), bool)
             hit[ok] = d1[ok] <= radii[i1[ok]] + tol[ok]
             assert np.array_equal(grid.hits(pts, bound, radii, tol), hit)
-        assert not grid.covers(1.6) and grid.covers(1.5)  # past the tables: the k-d tree
+        assert not grid.covers(1.6) and grid.covers(1.5)  # past the table: the k-d tree
+        with pytest.raises(ValueError, match="beyond"):
+            grid.query(np.zeros((1, 2)), 1.6)
         nan = np.full((2, 2), np.nan)  # a NaN point has no nearest centre
         assert not grid.hits(nan, 0.5, radii, np.zeros(2)).any()
         assert np.isinf(grid.query(nan, 0.5)[0]).all()

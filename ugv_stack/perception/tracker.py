@@ -26,7 +26,6 @@ backwards by more than JUMP_S clears the tracks.
 
 from __future__ import annotations
 
-import bisect
 import functools
 import itertools
 import math
@@ -272,26 +271,21 @@ def _spans_full_circle(angles: np.ndarray) -> bool:
 class _NearestCentre:
     """Nearest mapped centre within a bound, as ``cKDTree.query(pts, k=1,
     distance_upper_bound=bound)`` gives it (``(inf, n)`` where none is within the bound), but
-    vectorised over a bucket grid: each CELL_M cell lists the centres within a bound ``b`` of
-    the cell, so for any query bound <= ``b`` the nearest centre within it is among them.
-
-    Tables for bounds from ``min_bound`` to ``max_bound`` in BOUND_STEP_M steps are built up
-    front (no first-use spike inside the control loop); a query picks the smallest table that
-    covers its bound (None past ``max_bound``: the caller then asks the k-d tree)."""
+    vectorised over a bucket grid: each CELL_M cell lists the centres within ``self.bound`` of
+    the cell (``max_bound`` rounded up to BOUND_STEP_M), so for any query bound up to it the
+    nearest centre within that bound is among them. The table is built up front (no first-use
+    spike inside the control loop); past ``self.bound`` the caller asks the k-d tree."""
 
     CELL_M = 0.25
     BOUND_STEP_M = 0.1
 
-    def __init__(self, centers: np.ndarray, min_bound: float, max_bound: float) -> None:
+    def __init__(self, centers: np.ndarray, max_bound: float) -> None:
         self.centers = np.asarray(centers, dtype=np.float64)
         self._n = len(self.centers)
         # Padding slots point at a sentinel centre at infinity.
         self._cz = np.append(self.centers[:, 0] + 1j * self.centers[:, 1], complex(np.inf, 0))
-        step = self.BOUND_STEP_M
-        k0 = max(int(math.floor(min_bound / step)), 1)
-        k1 = max(int(math.ceil(max_bound / step)), k0)
-        self._bounds = [k * step for k in range(k0, k1 + 1)]
-        self._tables = [self._build(b) for b in self._bounds]
+        self.bound = max(int(math.ceil(max_bound / self.BOUND_STEP_M)), 1) * self.BOUND_STEP_M
+        self.table = self._build(self.bound)
 
     def _build(self, b: float) -> tuple:
         h = self.CELL_M
@@ -315,12 +309,8 @@ class _NearestCentre:
         table[ix, iy, slot] = c
         return (lo, nx, ny, table)
 
-    def _table(self, bound: float) -> tuple | None:
-        i = bisect.bisect_left(self._bounds, bound)
-        return self._tables[i] if i < len(self._tables) else None
-
     def covers(self, bound: float) -> bool:
-        return math.isfinite(bound) and self._table(bound) is not None
+        return math.isfinite(bound) and bound <= self.bound
 
     def hits(self, pts: np.ndarray, bound: float, radii: np.ndarray, tol: np.ndarray):
         """``d <= radii[i] + tol`` for the nearest centre ``i`` within ``bound`` of each point
@@ -329,7 +319,9 @@ class _NearestCentre:
         return (d <= bound) & (d <= radii[np.minimum(i, len(radii) - 1)] + tol)
 
     def query(self, pts: np.ndarray, bound: float) -> tuple[np.ndarray, np.ndarray]:
-        lo, nx, ny, table = self._table(bound)
+        if not self.covers(bound):
+            raise ValueError(f"_NearestCentre.query: bound {bound} beyond the table's {self.bound}")
+        lo, nx, ny, table = self.table
         d = np.full(len(pts), np.inf)
         idx = np.full(len(pts), self._n, dtype=np.intp)
         with np.errstate(invalid="ignore"):
@@ -485,11 +477,7 @@ class PeopleTracker:
                 self._rmax = float(radii.max())
                 # Bounds the mask can ask for: radius + tolerance at up to MAX_RANGE_M.
                 base = self._rmax + static_tol
-                self._grid = _NearestCentre(
-                    centers, base, base + STATIC_TOL_PER_M * MAX_RANGE_M + 1e-6
-                )
-                self._table_bound = self._grid._bounds[-1]
-                self._table = self._grid._table(self._table_bound)
+                self._grid = _NearestCentre(centers, base + STATIC_TOL_PER_M * MAX_RANGE_M + 1e-6)
                 self._cx = np.ascontiguousarray(self._grid.centers[:, 0])
                 self._cy = np.ascontiguousarray(self._grid.centers[:, 1])
                 self._radii64 = np.ascontiguousarray(radii, dtype=np.float64)
@@ -524,7 +512,7 @@ class PeopleTracker:
             return np.zeros(len(pts), dtype=bool)
         w, h = float(self.field.width), float(self.field.height)
         if self._grid is not None:
-            lo, nx, ny, table = self._table
+            lo, nx, ny, table = self._grid.table
             mask, ask = _mask_kernel(
                 np.ascontiguousarray(pts, dtype=np.float64),
                 origin is not None,
@@ -540,7 +528,7 @@ class PeopleTracker:
                 self._cx,
                 self._cy,
                 self._radii64,
-                self._table_bound - self._rmax,
+                self._grid.bound - self._rmax,
             )
             idx = np.flatnonzero(ask)
             if len(idx):
