@@ -30,7 +30,9 @@ actions plus noise instead of uniform random ones; on seed 3 it did not help wit
 
 ``n_step`` (1 in both presets: plain one-step TD) sums that many discounted rewards before
 bootstrapping (:class:`ugv_stack.policy.buffer.NStepAdder`; DDPG has it too), so a contact's
-penalty reaches the commands that led to it in fewer updates.
+penalty reaches the commands that led to it in fewer updates. In two dynamic stages from the same
+static checkpoint, 3-step returns kept one from collapsing where one-step returns had, and were
+level on the other seed (BENCHMARKS.md): not yet enough to make it a default.
 """
 
 from __future__ import annotations
