@@ -261,7 +261,6 @@ def train_sb3(
     threads: int,
 ) -> dict:
     import functools
-    import inspect
 
     import numpy as np
     import torch
@@ -278,8 +277,6 @@ def train_sb3(
     hp, changed = sb3_hyperparameters(cfg, n_envs)
     fns = [functools.partial(_sb3_env, farm_env_kwargs(spec), reward_scale) for _ in range(n_envs)]
     venv = SubprocVecEnv(fns, start_method="spawn") if vec == "subproc" else DummyVecEnv(fns)
-    if "n_steps" in hp and "n_steps" not in inspect.signature(TD3.__init__).parameters:
-        raise UserError("--set n_step: this Stable-Baselines3 has no n-step returns (2.6 or later)")
     sigma = hp.pop("action_noise_sigma")
     net_arch = hp.pop("net_arch")
     model = TD3(
@@ -408,7 +405,8 @@ def run_bench(a: argparse.Namespace) -> dict:
     threads = a.sb3_threads
     if threads <= 0:
         raise UserError(f"--sb3-threads: must be > 0, got {threads}")
-    require_sb3()
+    sb3_module = require_sb3()
+    import inspect
     import tempfile
 
     from sim.env import FarmNavEnv
@@ -430,6 +428,9 @@ def run_bench(a: argparse.Namespace) -> dict:
             command="ugv-stack bench sb3",
         )
         cfg = algo_config(spec)
+        # checked before either learner trains (SB3 has n-step returns since 2.6)
+        if cfg.n_step != 1 and "n_steps" not in inspect.signature(sb3_module.TD3).parameters:
+            raise UserError("n_step: this Stable-Baselines3 has no n-step returns (2.6 or later)")
         reward_scale = cfg.reward_scale if a.sb3_reward_scale is None else a.sb3_reward_scale
         kw = farm_env_kwargs(spec)
         eval_kw = {k: v for k, v in kw.items() if k != "field"}

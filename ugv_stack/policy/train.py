@@ -331,8 +331,8 @@ class Trainer:
                 ) from None
             self.init_weights = True
             self.lineage_base = float(ck.get("lineage_wall_s", ck.get("wall_s", 0.0)))
+        n_step = self.cfg.n_step
         try:
-            n_step = self.cfg.n_step
             self.buffer = ReplayBuffer(self.cfg.buffer_size, n_obs, self.n_act, n_step > 1)
         except (MemoryError, ValueError):  # numpy: MemoryError, or ValueError when too big
             self.envs.close()
