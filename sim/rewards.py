@@ -27,6 +27,11 @@ straight line, would come closer than 0.5 m (centre to body surface) within the 
 contact penalty only arrives when it is too late to get out of the way of a person walking up to
 five times the robot's speed; this term prices the command that leads there, and it uses only
 what the policy's people slots show (position and velocity now).
+
+``cautious`` is ``progress`` with a person contact ending the episode at -300 instead of -100
+(plants, stones and the fence stay at -100). With +100 for success, ``progress`` makes a person
+contact cost the same as a lost spray; the raw policy's failures are almost all person contacts
+and almost never time limits, so it can afford to wait more than it does.
 """
 
 from __future__ import annotations
@@ -39,6 +44,7 @@ FAILURES = ("collision", "crop_contact", "person_contact")
 PERSON_SHAPING_M = 0.6  # ``progress``: closer than this to a person costs up to 0.5 per step
 ANTICIPATE_M = 0.5  # ``anticipate``: predicted clearance below this costs up to 0.5 per step
 ANTICIPATE_S = 2.0  # ``anticipate``: look-ahead horizon [s]
+CAUTIOUS_PERSON_PENALTY = 300.0  # ``cautious``: a person contact ends the episode at minus this
 
 
 @dataclass(frozen=True)
@@ -99,10 +105,19 @@ def anticipate(s: StepState) -> dict[str, float]:
     return terms
 
 
+def cautious(s: StepState) -> dict[str, float]:
+    """``progress`` with a person contact at -300 (module docstring)."""
+    terms = progress(s)
+    if s.outcome == "person_contact":
+        terms["failure"] = -CAUTIOUS_PERSON_PENALTY
+    return terms
+
+
 REWARDS: dict[str, Callable[[StepState], dict[str, float]]] = {
     "paper": paper,
     "progress": progress,
     "anticipate": anticipate,
+    "cautious": cautious,
 }
 
 

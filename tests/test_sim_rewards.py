@@ -9,7 +9,17 @@ from sim_fixtures import ARENA
 from sim.env import FarmNavEnv
 from sim.lidar import LidarConfig
 from sim.people import predicted_clearance
-from sim.rewards import ANTICIPATE_M, REWARDS, StepState, anticipate, get_reward, paper, progress
+from sim.rewards import (
+    ANTICIPATE_M,
+    CAUTIOUS_PERSON_PENALTY,
+    REWARDS,
+    StepState,
+    anticipate,
+    cautious,
+    get_reward,
+    paper,
+    progress,
+)
 
 
 def _state(**kw):
@@ -116,6 +126,21 @@ def test_anticipate_is_progress_plus_the_look_ahead_price():
     assert math.isclose(half, -0.25)
     assert anticipate(_state(predicted_person_clearance=-0.1))["anticipate"] < -0.5
     assert get_reward("anticipate") is anticipate
+
+
+def test_cautious_prices_only_a_person_contact_higher():
+    for outcome in (None, "success", "collision", "crop_contact", "timeout"):
+        assert cautious(_state(outcome=outcome)) == progress(_state(outcome=outcome))
+    hit = cautious(_state(outcome="person_contact"))
+    assert (
+        hit["failure"]
+        == -CAUTIOUS_PERSON_PENALTY
+        < progress(_state(outcome="person_contact"))["failure"]
+    )
+    assert {k: v for k, v in hit.items() if k != "failure"} == {
+        k: v for k, v in progress(_state(outcome="person_contact")).items() if k != "failure"
+    }
+    assert get_reward("cautious") is cautious
 
 
 def test_env_prices_driving_into_a_walker():
