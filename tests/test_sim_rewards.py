@@ -132,13 +132,10 @@ def test_cautious_prices_only_a_person_contact_higher():
     for outcome in (None, "success", "collision", "crop_contact", "timeout"):
         assert cautious(_state(outcome=outcome)) == progress(_state(outcome=outcome))
     hit = cautious(_state(outcome="person_contact"))
-    assert (
-        hit["failure"]
-        == -CAUTIOUS_PERSON_PENALTY
-        < progress(_state(outcome="person_contact"))["failure"]
-    )
+    base = progress(_state(outcome="person_contact"))
+    assert hit["failure"] == -CAUTIOUS_PERSON_PENALTY < base["failure"]
     assert {k: v for k, v in hit.items() if k != "failure"} == {
-        k: v for k, v in progress(_state(outcome="person_contact")).items() if k != "failure"
+        k: v for k, v in base.items() if k != "failure"
     }
     assert get_reward("cautious") is cautious
 

@@ -22,6 +22,7 @@ CPU two threads made SB3's actor forward about 5x slower while another process r
 from __future__ import annotations
 
 import argparse
+import inspect
 import json
 import math
 import os
@@ -406,7 +407,6 @@ def run_bench(a: argparse.Namespace) -> dict:
     if threads <= 0:
         raise UserError(f"--sb3-threads: must be > 0, got {threads}")
     sb3_module = require_sb3()
-    import inspect
     import tempfile
 
     from sim.env import FarmNavEnv
