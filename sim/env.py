@@ -53,7 +53,10 @@ length, for curricula); ``lookahead_m``; ``subgoal_clearance_m`` (the sub-goal s
 sight on the planning grid, as the runtime's; 0 = the plain lookahead point); ``uneven_ground``;
 ``shield`` (apply the onboard
 safety supervisor to every action, as on the robot; adds the reward term ``shield``);
-``shield_people`` (also give it the true people as tracks); ``global_plan`` "runtime" (the
+``shield_people`` (also give it the true people as tracks); ``gate`` (a
+:class:`sim.gate.GateConfig`: a reactive conflict gate in front of the policy, an analysis tool;
+``info["gate_stopped"]`` says when it stopped the robot; ``info["cmd"]`` is the (v, w) the
+robot was given, after the gate and the shield); ``global_plan`` "runtime" (the
 runtime's walkway-aware path, v2) or "shortest" (the task's shortest path, v1);
 ``encounter_prob`` (dynamic mode, a training curriculum: the share of episodes in which people
 are placed so that one walks into the parked robot within 10 s, when the start allows it;
@@ -81,6 +84,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
+from sim.gate import ConflictGate, GateConfig
 from sim.goals import PathTracker, Task, sample_task
 from sim.lidar import LDS01, LidarConfig
 from sim.people import predicted_clearance
@@ -153,6 +157,7 @@ class FarmNavEnv(gym.Env):
         global_plan: str = "runtime",
         encounter_prob: float = 0.0,
         encounter_route: bool = False,
+        gate: GateConfig | None = None,
     ) -> None:
         if mode not in ("static", "dynamic"):
             raise ValueError(f"mode must be 'static' or 'dynamic', got {mode!r}")
@@ -166,7 +171,12 @@ class FarmNavEnv(gym.Env):
             raise ValueError("encounter_prob: encounters need people (mode 'dynamic')")
         if encounter_route and not encounter_prob:
             raise ValueError("encounter_route: places encounters; give encounter_prob > 0")
+        if gate is not None and not isinstance(gate, GateConfig):
+            raise ValueError(f"gate must be a GateConfig or None, got {type(gate).__name__}")
         self.mode = mode
+        self.gate = gate
+        self._gate: ConflictGate | None = None
+        self._gate_field: FieldMap | None = None
         self.global_plan = global_plan
         self.encounter_prob = float(encounter_prob)
         self.encounter_route = bool(encounter_route)
@@ -256,6 +266,10 @@ class FarmNavEnv(gym.Env):
         route = self._nominal_route() if enc and self.encounter_route else None
         w.reset(self.task.start, seed=world_seed, encounter=enc, route=route)
         self._obs_rng = np.random.default_rng(world_seed ^ 0x5EED)
+        if self.gate is not None:  # its own people estimates: the observation's stay as they are
+            self._gate_rng = np.random.default_rng(world_seed ^ 0x6A7E)
+            if self._gate is None or self._gate_field is not fm:
+                self._gate, self._gate_field = ConflictGate(self.gate, fm), fm
         for _ in range(10):  # do not start inside a walking person
             if start_pose is not None or self._person_clearance(self.task.start) > 0.5:
                 break
@@ -287,6 +301,14 @@ class FarmNavEnv(gym.Env):
         a = np.asarray(action, dtype=np.float64).reshape(2)
         a = np.clip(np.where(np.isfinite(a), a, 0.0), -1.0, 1.0)
         v, w_cmd = action_to_twist(a, self.layout)
+        gate_stopped = False
+        if self._gate is not None:
+            tr, pose = self._tracker, self.world.true_pose()
+            seen = self._people_seen(self._gate_rng)
+            v, w_cmd, gate_stopped = self._gate(
+                v, w_cmd, tr.path, tr.carrot_index, (pose.x, pose.y), *seen
+            )
+            a = twist_to_action(v, w_cmd, self.layout).astype(np.float64)
         shield_scale = 1.0
         if self.shield:
             v, w_cmd, shield_scale = self._shielded(v, w_cmd)
@@ -326,6 +348,9 @@ class FarmNavEnv(gym.Env):
         if self.shield:
             terms["shield"] = -SHIELD_PENALTY * (1.0 - shield_scale)
             info["shield_scale"] = shield_scale
+        if self._gate is not None:
+            info["gate_stopped"] = gate_stopped
+        info["cmd"] = (v, w_cmd)
         info["reward_terms"] = terms
         del info["_goal_angle_now"], info["_min_range_now"]
         self._prev_action = a
@@ -425,10 +450,12 @@ class FarmNavEnv(gym.Env):
         )
         return obs, info
 
-    def _people_seen(self) -> tuple[np.ndarray, np.ndarray]:
+    def _people_seen(self, rng: np.random.Generator | None = None) -> tuple[np.ndarray, np.ndarray]:
         """People as the onboard tracker would report them: true walkers plus noise, some
-        missed; positions [m] and velocities [m/s], (n, 2) each, field frame."""
-        w, rng = self.world, self._obs_rng
+        missed; positions [m] and velocities [m/s], (n, 2) each, field frame. The noise is
+        drawn from ``rng`` (default: the observation's)."""
+        w = self.world
+        rng = self._obs_rng if rng is None else rng
         if not len(w.walkers):
             return np.zeros((0, 2)), np.zeros((0, 2))
         pos, vel = w.people_positions(), w.people_velocities()
@@ -441,6 +468,11 @@ class FarmNavEnv(gym.Env):
         """Sector minima [m] of ``scan`` exactly as the onboard runtime computes them."""
         lay = self.layout
         return scan_sectors(clean_scan(scan), lay.n_sectors, lay.fov_rad).minima
+
+    def in_walkway(self, x: float, y: float) -> bool:
+        """Whether (x, y) [m] (field frame) is in one of this episode's field's walkways."""
+        assert self.field is not None, "call reset() first"
+        return bool(self._planner(self.field).in_walkway(float(x), float(y)))
 
     def _outcome(self, events: list[ContactEvent], pose: Pose2D) -> str | None:
         if events:

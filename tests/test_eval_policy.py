@@ -210,3 +210,35 @@ def test_eval_cli_rejects_bad_arguments(model, tmp_path, capsys):
     rc = main(["eval", "--model", str(model), "--field", str(bad), "--workers", "2"])
     err = capsys.readouterr().err.strip().splitlines()
     assert rc == 2 and err == [err[-1]] and "goals.yaml" in err[0] and "size" in err[0]
+
+
+def test_eval_cli_gate_reports_its_settings_and_where_people_were_met(model, capsys):
+    args = ["eval", "--model", str(model), "--field", "deploy/fields/demo_field.yaml"]
+    args += ["--episodes", "2", "--workers", "1", "--json", "--gate-m", "50", "--gate-range-m"]
+    rc = main([*args, "20", "--gate-walkways"])
+    r = json.loads(capsys.readouterr().out, parse_constant=_no_constants)
+    assert rc == 0 and r["shield"] is False
+    assert r["gate"] == {"clear_m": 50.0, "range_m": 20.0, "horizon_s": 4.0, "walkways": True}
+    # Someone is always in sight and closer than 50 m: the gate holds the robot, except when
+    # standing would be worse than driving on.
+    assert r["gate_stop_share"] > 0.5 and r["success_rate"] == 0.0
+    for k in ("person_contact_standing_rate", "person_contact_in_walkway_rate"):
+        assert 0.0 <= r[k] <= r["person_contact_rate"]
+    rc = main(["eval", "--model", str(model), "--episodes", "1", "--workers", "1", "--json"])
+    r = json.loads(capsys.readouterr().out, parse_constant=_no_constants)
+    assert rc == 0 and r["gate"] is None and r["gate_stop_share"] == 0.0
+
+
+def test_eval_cli_rejects_bad_gate_options_in_one_line(model, capsys):
+    for args, needle in [
+        (["--gate-range-m", "8"], "--gate-range-m: only with --gate-m"),
+        (["--gate-walkways"], "--gate-walkways: only with --gate-m"),
+        (["--gate-m", "-1"], "--gate: gate clear_m: must be > 0, got -1.0"),
+        (["--gate-m", "0.3", "--gate-horizon-s", "inf"], "gate horizon_s: expected a finite"),
+        (["--gate-m", "0.3", "--shield"], "--gate-m: not with --shield"),
+    ]:
+        rc = main(["eval", "--model", str(model), "--episodes", "1", "--workers", "1", *args])
+        cap = capsys.readouterr()
+        err = cap.err.strip().splitlines()
+        assert rc == 2 and len(err) == 1 and needle in err[0], (args, cap.err)
+        assert "Traceback" not in cap.err and cap.out == ""

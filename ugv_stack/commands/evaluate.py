@@ -29,6 +29,17 @@ def register(sub: argparse._SubParsersAction) -> None:
         action="store_true",
         help="run the policy behind the onboard safety supervisor (default: the raw policy)",
     )
+    g = p.add_argument_group(
+        "conflict gate",
+        "an analysis tool: stop the policy when driving on is predicted to run into someone "
+        "(sim/gate.py), to measure how far that reactive rule takes it",
+    )
+    g.add_argument("--gate-m", type=float, metavar="M", help="stop below this clearance [m]")
+    g.add_argument("--gate-range-m", type=float, metavar="M", help="people seen within [m] (3.5)")
+    g.add_argument("--gate-horizon-s", type=float, metavar="S", help="prediction horizon [s] (4)")
+    g.add_argument(
+        "--gate-walkways", action="store_true", help="also predict people along the walkways"
+    )
     p.add_argument(
         "--write-card",
         action="store_true",
@@ -50,7 +61,7 @@ def _run(a: argparse.Namespace) -> int:
         episodes=a.episodes,
         seed=a.seed,
         workers=a.workers,
-        env_kwargs={"shield": True} if a.shield else None,
+        env_kwargs=_env_kwargs(a),
     )
     res = evaluate(spec, progress=not (a.no_progress or a.json))
     if a.write_card:
@@ -60,9 +71,34 @@ def _run(a: argparse.Namespace) -> int:
         from ugv_stack.policy.card import read_card, write_card
 
         card = read_card(spec.model)
-        key = f"{spec.mode}/{'shield' if a.shield else 'raw'}/{spec.field or 'generated'}"
+        how = "shield" if a.shield else "gate" if a.gate_m is not None else "raw"
+        key = f"{spec.mode}/{how}/{spec.field or 'generated'}"
         res["command"] = "ugv-stack " + " ".join(shlex.quote(x) for x in sys.argv[1:])
         card.setdefault("evaluation", {})[key] = res
         write_card(spec.model, card)
     print(json.dumps(res) if a.json else format_table(res))
     return 0
+
+
+def _env_kwargs(a: argparse.Namespace) -> dict | None:
+    """The environment switches of ``--shield`` and the ``--gate-*`` options."""
+    from ugv_stack.errors import UserError
+
+    opts = {"range_m": a.gate_range_m, "horizon_s": a.gate_horizon_s}
+    if a.gate_m is None:
+        given = [f"--gate-{k.replace('_', '-')}" for k, v in opts.items() if v is not None]
+        if a.gate_walkways:
+            given.append("--gate-walkways")
+        if given:
+            raise UserError(f"{', '.join(given)}: only with --gate-m (the gate's threshold)")
+        return {"shield": True} if a.shield else None
+    if a.shield:
+        raise UserError("--gate-m: not with --shield (one thing in front of the policy at a time)")
+    from sim.gate import GateConfig
+
+    kw = {k: v for k, v in opts.items() if v is not None}
+    try:
+        gate = GateConfig(clear_m=a.gate_m, walkways=a.gate_walkways, **kw)
+    except ValueError as e:
+        raise UserError(f"--gate: {e}") from None
+    return {"gate": gate}

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import math
 import multiprocessing as mp
+from collections import deque
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -21,6 +22,8 @@ from ugv_stack.policy.splits import EVAL_EPISODE_SEED_OFFSET, EVAL_FIELD_SEEDS
 from ugv_stack.stats import wilson_interval
 
 OUTCOMES = ("success", "collision", "crop_contact", "person_contact", "timeout")
+STANDING_STEPS = 10  # a person contact counts as "standing" when the last 1 s of commands ...
+STANDING_V_MPS = 0.01  # ... all asked for less than this forward speed [m/s]
 
 
 @dataclass
@@ -59,16 +62,20 @@ def run_episodes(model: str, kw: dict, seeds: list[int], trajectories: bool = Fa
     for s in seeds:
         obs, info = env.reset(seed=int(s))
         traj = [tuple(info["pose"][:2])] if trajectories else None
-        steps = 0
+        steps = gate_stops = 0
+        cmd_v: deque[float] = deque(maxlen=STANDING_STEPS)
         while True:
             v, w = policy(obs)
             a = np.array([2.0 * v / lay.v_max - 1.0, w / lay.w_max], np.float32)
             obs, _, term, trunc, info = env.step(np.clip(a, -1, 1))
             steps += 1
+            gate_stops += bool(info.get("gate_stopped", False))
+            cmd_v.append(abs(float(info["cmd"][0])))
             if traj is not None:
                 traj.append(tuple(info["pose"][:2]))
             if term or trunc:
                 break
+        person = info["outcome"] == "person_contact"
         rec = {
             "seed": int(s),
             "outcome": info["outcome"],
@@ -77,6 +84,11 @@ def run_episodes(model: str, kw: dict, seeds: list[int], trajectories: bool = Fa
             "path_length_m": float(info["travelled_m"]),
             "shortest_path_m": float(info["path_length_m"]),
             "min_person_dist_m": float(info.get("min_person_dist_m", math.inf)),
+            "gate_stop_steps": gate_stops,
+            # A person contact with the robot standing (given v < 0.01 m/s over the last second)
+            # and whether its centre was in a walkway then; None for other outcomes.
+            "standing": max(cmd_v) < STANDING_V_MPS if person else None,
+            "in_walkway": env.in_walkway(*info["pose"][:2]) if person else None,
         }
         if traj is not None:
             rec["trajectory"] = traj
@@ -166,7 +178,11 @@ def summarise(records: list[dict], spec: EvalSpec | None = None) -> dict:
         "mean_path_length_m": float(np.mean([r["path_length_m"] for r in succ])) if succ else None,
         "mean_time_to_goal_s": float(np.mean([r["time_s"] for r in succ])) if succ else None,
         "path_ratio": float(np.mean(ratios)) if ratios else None,
+        "gate_stop_share": sum(r.get("gate_stop_steps", 0) for r in records)
+        / max(1, sum(r.get("steps", 0) for r in records)),
         "min_person_dist_m": _finite_or_none(min(r["min_person_dist_m"] for r in records)),
+        "person_contact_standing_rate": sum(bool(r.get("standing")) for r in records) / n,
+        "person_contact_in_walkway_rate": sum(bool(r.get("in_walkway")) for r in records) / n,
     }
     if spec is not None:
         res.update(
@@ -176,6 +192,7 @@ def summarise(records: list[dict], spec: EvalSpec | None = None) -> dict:
                 "field": spec.field or "generated (eval pool)",
                 "seed": spec.seed,
                 "shield": bool((spec.env_kwargs or {}).get("shield", False)),
+                "gate": gate.to_dict() if (gate := (spec.env_kwargs or {}).get("gate")) else None,
                 "environment": _env_id((spec.env_kwargs or {}).get("global_plan", "runtime")),
             }
         )
@@ -190,6 +207,11 @@ def format_table(res: dict) -> str:
 
     lines = [
         f"model {res.get('model')}  mode {res.get('mode')}  field {res.get('field')}",
+        *(
+            [f"gate {res['gate']}, stopped {res['gate_stop_share']:.1%} of steps"]
+            if res.get("gate")
+            else []
+        ),
         f"{'episodes':<22}{res['episodes']}",
         f"{'success':<22}{f(res['success_rate'], True)}",
     ]
@@ -200,6 +222,8 @@ def format_table(res: dict) -> str:
         f"{'collision':<22}{f(res['collision_rate'], True)}",
         f"{'crop contact':<22}{f(res['crop_contact_rate'], True)}",
         f"{'person contact':<22}{f(res['person_contact_rate'], True)}",
+        f"{'  robot standing':<22}{f(res.get('person_contact_standing_rate'), True)}",
+        f"{'  in a walkway':<22}{f(res.get('person_contact_in_walkway_rate'), True)}",
         f"{'timeout':<22}{f(res['timeout_rate'], True)}",
         f"{'mean path length [m]':<22}{f(res['mean_path_length_m'])}",
         f"{'mean time to goal [s]':<22}{f(res['mean_time_to_goal_s'])}",

@@ -205,13 +205,18 @@ def conflict_entries(
     xy: tuple[float, float],
     positions: np.ndarray,
     velocities: np.ndarray,
+    along: Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray | None] | None = None,
 ) -> np.ndarray:
     """The two conflict entries for a robot at ``xy`` [m] whose progress on the global ``path``
     ((n, 2) [m]) is vertex ``index``, among people at ``positions`` [m] walking at
     ``velocities`` [m/s] (both (n, 2), the path's frame; people farther than
     ``people_range_m`` are not seen): the smallest predicted clearance [m] (centre distance less
     CONFLICT_RADIUS_M) over ``conflict_horizon_s`` when driving ``xy`` -> ``path[index:]`` at
-    ``v_max``, then when standing at ``xy``; each / ``conflict_norm_m``, clipped to [0, 1]."""
+    ``v_max``, then when standing at ``xy``; each / ``conflict_norm_m``, clipped to [0, 1].
+
+    People walk on in a straight line; ``along`` (position [m], velocity [m/s], times (T,) [s])
+    -> positions (T, 2) or None, e.g. ``Walkways.follow``, is a second prediction of each person,
+    and the closer of the two counts."""
     pos = np.asarray(positions, dtype=np.float64).reshape(-1, 2)
     vel = np.asarray(velocities, dtype=np.float64).reshape(-1, 2)
     x0, y0 = float(xy[0]), float(xy[1])
@@ -228,6 +233,12 @@ def conflict_entries(
     s = np.concatenate([[0.0], np.cumsum(np.hypot(np.diff(pts[:, 0]), np.diff(pts[:, 1])))])
     st = np.minimum(layout.v_max * t, s[-1])
     rx, ry = np.interp(st, s, pts[:, 0]), np.interp(st, s, pts[:, 1])
+    if along is not None:  # the second prediction, where there is one, in extra columns
+        alt = [along(pos[i], vel[i], t) for i in range(len(pos))]
+        alt = [np.asarray(q, np.float64).reshape(len(t), 2) for q in alt if q is not None]
+        if alt:
+            px = np.hstack([px, np.stack([q[:, 0] for q in alt], axis=1)])
+            py = np.hstack([py, np.stack([q[:, 1] for q in alt], axis=1)])
     go = np.hypot(px - rx[:, None], py - ry[:, None]).min()
     stand = np.hypot(px - x0, py - y0).min()
     out = (np.array([go, stand]) - CONFLICT_RADIUS_M) / layout.conflict_norm_m

@@ -1,0 +1,106 @@
+"""A reactive conflict gate in front of a policy: an analysis tool, not part of the robot.
+
+How far does a policy get whose only people decision is "stand still while driving on is
+predicted to run into someone"? ``ugv-stack eval --gate-m M`` answers it: before each control
+step the gate predicts, from people estimates like the onboard tracker's, the smallest clearance
+[m] if the robot drives its global path at full speed and if it stands (the observation's
+conflict entries, :func:`~ugv_stack.policy.observation.conflict_entries`), and it replaces the
+policy's command with (0, 0) when driving comes closer than ``clear_m`` and standing is no
+worse. Everything else is the policy's.
+
+It measures a ceiling for a reactive policy on those inputs, which a learned policy with the
+conflict entries could at best match: it sees people to ``range_m`` (3.5 m: the LDS-01's range;
+the field's size: everyone), predicts them ``horizon_s`` ahead, in a straight line or also along
+the map's walkways round their corners (``walkways``, as the supervisor does). The robot's safety
+on the robot is the supervisor's job (``ugv_stack.safety``), not this.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, replace
+
+import numpy as np
+
+from ugv_stack.field import FieldMap
+from ugv_stack.policy.observation import DEFAULT_LAYOUT, conflict_entries
+from ugv_stack.safety.walkways import Walkways
+
+GATE_NORM_M = 1000.0  # the entries' normalisation here: large, so they stay in metres
+
+
+@dataclass(frozen=True)
+class GateConfig:
+    """``clear_m`` [m] stop threshold on the predicted driving clearance (footprint to body);
+    ``range_m`` [m] people seen within; ``horizon_s`` [s] prediction horizon; ``walkways``
+    also predict people along the map's walkways."""
+
+    clear_m: float = 0.3
+    range_m: float = 3.5
+    horizon_s: float = 4.0
+    walkways: bool = False
+
+    def __post_init__(self) -> None:
+        for name, lo in (("clear_m", 0.0), ("range_m", 0.0), ("horizon_s", 0.0)):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+                raise ValueError(f"gate {name}: expected a finite number, got {v!r}")
+            if v <= lo:
+                raise ValueError(f"gate {name}: must be > {lo:g}, got {v!r}")
+        if not isinstance(self.walkways, bool):
+            raise ValueError(f"gate walkways: expected true or false, got {self.walkways!r}")
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+def gate_command(
+    v: float, w: float, drive_m: float, stand_m: float, clear_m: float
+) -> tuple[float, float, bool]:
+    """(v [m/s], w [rad/s], stopped): (0, 0, True) when driving on is predicted to come closer
+    than ``clear_m`` [m] to someone (``drive_m``) and standing (``stand_m``) is no worse."""
+    if drive_m < clear_m and stand_m >= drive_m:
+        return 0.0, 0.0, True
+    return v, w, False
+
+
+class ConflictGate:
+    """The gate for one field: :meth:`clearances` from people estimates, then
+    :func:`gate_command`."""
+
+    def __init__(self, config: GateConfig, field: FieldMap) -> None:
+        self.config = config
+        self.layout = replace(
+            DEFAULT_LAYOUT.with_conflict(True),
+            people_range_m=float(config.range_m),
+            conflict_horizon_s=float(config.horizon_s),
+            conflict_norm_m=GATE_NORM_M,
+        )
+        self.walkways = Walkways(field.people) if config.walkways and field.people else None
+
+    def clearances(
+        self,
+        path: np.ndarray,
+        index: int,
+        xy: tuple[float, float],
+        positions: np.ndarray,
+        velocities: np.ndarray,
+    ) -> tuple[float, float]:
+        """Predicted clearance [m] driving ``path[index:]`` from ``xy`` and standing at ``xy``
+        (``GATE_NORM_M`` when nobody is seen), field frame."""
+        along = self.walkways.follow if self.walkways is not None else None
+        c = conflict_entries(self.layout, path, index, xy, positions, velocities, along)
+        return float(c[0]) * GATE_NORM_M, float(c[1]) * GATE_NORM_M
+
+    def __call__(
+        self,
+        v: float,
+        w: float,
+        path: np.ndarray,
+        index: int,
+        xy: tuple[float, float],
+        positions: np.ndarray,
+        velocities: np.ndarray,
+    ) -> tuple[float, float, bool]:
+        drive, stand = self.clearances(path, index, xy, positions, velocities)
+        return gate_command(v, w, drive, stand, self.config.clear_m)

@@ -1,0 +1,90 @@
+"""The conflict gate (``sim/gate.py``, ``eval --gate-m``): its decision, the walkway-aware
+prediction it can use, and the environment switch that leaves the observation as it was."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from sim.env import FarmNavEnv
+from sim.gate import ConflictGate, GateConfig, gate_command
+from ugv_stack.field import DEMO_FIELD, PersonPath, load_field
+from ugv_stack.policy.observation import CONFLICT_RADIUS_M, DEFAULT_LAYOUT, conflict_entries
+from ugv_stack.safety.walkways import Walkways
+
+LAY4 = DEFAULT_LAYOUT.with_conflict()
+PATH = np.column_stack([np.arange(0.1, 5.01, 0.1), np.zeros(50)])  # east along y = 0
+# A worker walking east along y = -1 who turns north at x = 1, across the robot's path.
+CORNER = PersonPath(((-3.0, -1.0), (1.0, -1.0), (1.0, 3.0)), speed=1.0, loop=False)
+WORKER = ([[-1.0, -1.0]], [[1.0, 0.0]])
+
+
+def test_a_walkway_prediction_sees_the_worker_who_turns_the_corner():
+    # In a straight line the worker passes 1 m beside the robot, driving or standing.
+    straight = conflict_entries(LAY4, PATH, 0, (0.0, 0.0), *WORKER)
+    np.testing.assert_allclose(straight, 1.0 - CONFLICT_RADIUS_M, atol=0.005)  # 0.2 s steps
+    # Along the walkway the worker is at the corner at t = 2 s and on the path at t = 3 s, where
+    # the robot driving at 0.22 m/s is at x = 0.66 m (0.34 m apart); standing keeps 1 m.
+    go, stand = conflict_entries(LAY4, PATH, 0, (0.0, 0.0), *WORKER, Walkways([CORNER]).follow)
+    assert go == 0.0
+    assert stand == pytest.approx(1.0 - CONFLICT_RADIUS_M, abs=1e-9)
+    # A person the walkway does not match (walking west, against it) keeps the straight line.
+    back = ([[-1.0, -1.0]], [[-1.0, 0.0]])
+    assert conflict_entries(LAY4, PATH, 0, (0.0, 0.0), *back, Walkways([CORNER]).follow)[0] > 0.6
+
+
+def test_gate_command_stops_only_when_driving_is_the_danger():
+    assert gate_command(0.2, 0.5, 0.1, 0.6, 0.3) == (0.0, 0.0, True)  # driving runs into them
+    assert gate_command(0.2, 0.5, 0.4, 0.6, 0.3) == (0.2, 0.5, False)  # clear enough
+    assert gate_command(0.2, 0.5, 0.1, 0.05, 0.3) == (0.2, 0.5, False)  # standing is worse
+    gate = ConflictGate(GateConfig(clear_m=0.3, walkways=True), load_field(DEMO_FIELD))
+    assert gate.walkways is not None and len(gate.walkways) == 2
+    assert gate(0.2, 0.0, PATH, 0, (0.0, 0.0), np.zeros((0, 2)), np.zeros((0, 2)))[2] is False
+    drive, stand = gate.clearances(PATH, 0, (0.0, 0.0), [[0.6, -2.0]], [[0.0, 1.0]])
+    assert drive == 0.0 and stand == pytest.approx(0.6 - CONFLICT_RADIUS_M, abs=1e-9)
+
+
+@pytest.mark.parametrize(
+    "kw, needle",
+    [
+        ({"clear_m": 0.0}, "gate clear_m: must be > 0"),
+        ({"range_m": float("nan")}, "gate range_m: expected a finite number"),
+        ({"horizon_s": True}, "gate horizon_s: expected a finite number"),
+        ({"walkways": 1}, "gate walkways: expected true or false"),
+    ],
+)
+def test_gate_config_names_the_bad_value(kw, needle):
+    with pytest.raises(ValueError, match=needle):
+        GateConfig(**kw)
+
+
+def _drive(env, seed, steps=150):
+    obs, _ = env.reset(seed=seed)
+    out = [obs]
+    infos = []
+    for _ in range(steps):
+        obs, _, term, trunc, info = env.step(np.array([1.0, 0.0], np.float32))
+        out.append(obs)
+        infos.append(info)
+        if term or trunc:
+            break
+    return out, infos
+
+
+def test_the_gate_stops_the_robot_and_leaves_the_observation_alone():
+    field = load_field(DEMO_FIELD)
+    kw = {"mode": "dynamic", "field": field, "layout": DEFAULT_LAYOUT.with_people(2)}
+    raw, raw_info = _drive(FarmNavEnv(**kw), 3)
+    # A gate that never fires: the same observations (its people estimates draw from their own
+    # generator), and it says so at every step.
+    never, never_info = _drive(FarmNavEnv(**kw, gate=GateConfig(clear_m=1e-9)), 3)
+    assert len(never) == len(raw)
+    for a, b in zip(raw, never, strict=True):
+        np.testing.assert_array_equal(a, b)
+    assert not any(i["gate_stopped"] for i in never_info)
+    assert "gate_stopped" not in raw_info[0] and raw_info[0]["cmd"] == (0.22, 0.0)
+    # A gate that fires whenever anyone is in sight of the whole field stops the robot.
+    _, info = _drive(FarmNavEnv(**kw, gate=GateConfig(clear_m=50.0, range_m=20.0)), 3, 20)
+    assert all(i["gate_stopped"] and i["cmd"] == (0.0, 0.0) for i in info)
+    with pytest.raises(ValueError, match="gate must be a GateConfig"):
+        FarmNavEnv(**kw, gate={"clear_m": 0.3})
