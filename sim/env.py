@@ -269,7 +269,8 @@ class FarmNavEnv(gym.Env):
         if self.gate is not None:  # its own people estimates: the observation's stay as they are
             self._gate_rng = np.random.default_rng(world_seed ^ 0x6A7E)
             if self._gate is None or self._gate_field is not fm:
-                self._gate, self._gate_field = ConflictGate(self.gate, fm), fm
+                self._gate = ConflictGate(self.gate, fm, self._planner(fm).in_walkway)
+                self._gate_field = fm
         for _ in range(10):  # do not start inside a walking person
             if start_pose is not None or self._person_clearance(self.task.start) > 0.5:
                 break

@@ -6,7 +6,9 @@ step the gate predicts, from people estimates like the onboard tracker's, the sm
 [m] if the robot drives its global path at full speed and if it stands (the observation's
 conflict entries, :func:`~ugv_stack.policy.observation.conflict_entries`), and it replaces the
 policy's command with (0, 0) when driving comes closer than ``clear_m`` and standing is no
-worse. Everything else is the policy's.
+worse. With ``outside_only`` it does so only outside people's walkways: inside one it lets the
+policy drive on, out of the walkway, since a robot that stops there is one a walker runs into.
+Everything else is the policy's.
 
 It measures a ceiling for a reactive policy on those inputs, which a learned policy with the
 conflict entries could at best match: it sees people to ``range_m`` (3.5 m: the LDS-01's range;
@@ -18,6 +20,7 @@ on the robot is the supervisor's job (``ugv_stack.safety``), not this.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, replace
 
 import numpy as np
@@ -33,12 +36,13 @@ GATE_NORM_M = 1000.0  # the entries' normalisation here: large, so they stay in 
 class GateConfig:
     """``clear_m`` [m] stop threshold on the predicted driving clearance (footprint to body);
     ``range_m`` [m] people seen within; ``horizon_s`` [s] prediction horizon; ``walkways``
-    also predict people along the map's walkways."""
+    also predict people along the map's walkways; ``outside_only`` never stop inside one."""
 
     clear_m: float = 0.3
     range_m: float = 3.5
     horizon_s: float = 4.0
     walkways: bool = False
+    outside_only: bool = False
 
     def __post_init__(self) -> None:
         for name, lo in (("clear_m", 0.0), ("range_m", 0.0), ("horizon_s", 0.0)):
@@ -47,8 +51,11 @@ class GateConfig:
                 raise ValueError(f"gate {name}: expected a finite number, got {v!r}")
             if v <= lo:
                 raise ValueError(f"gate {name}: must be > {lo:g}, got {v!r}")
-        if not isinstance(self.walkways, bool):
-            raise ValueError(f"gate walkways: expected true or false, got {self.walkways!r}")
+        for name in ("walkways", "outside_only"):
+            if not isinstance(getattr(self, name), bool):
+                raise ValueError(
+                    f"gate {name}: expected true or false, got {getattr(self, name)!r}"
+                )
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -66,10 +73,19 @@ def gate_command(
 
 class ConflictGate:
     """The gate for one field: :meth:`clearances` from people estimates, then
-    :func:`gate_command`."""
+    :func:`gate_command`; ``in_walkway(x, y)`` [m] says where the walkways are (needed with
+    ``outside_only``)."""
 
-    def __init__(self, config: GateConfig, field: FieldMap) -> None:
+    def __init__(
+        self,
+        config: GateConfig,
+        field: FieldMap,
+        in_walkway: Callable[[float, float], bool] | None = None,
+    ) -> None:
+        if config.outside_only and in_walkway is None:
+            raise ValueError("gate outside_only: needs in_walkway, where the walkways are")
         self.config = config
+        self.in_walkway = in_walkway
         self.layout = replace(
             DEFAULT_LAYOUT.with_conflict(True),
             people_range_m=float(config.range_m),
@@ -102,5 +118,7 @@ class ConflictGate:
         positions: np.ndarray,
         velocities: np.ndarray,
     ) -> tuple[float, float, bool]:
+        if self.config.outside_only and self.in_walkway(float(xy[0]), float(xy[1])):
+            return v, w, False
         drive, stand = self.clearances(path, index, xy, positions, velocities)
         return gate_command(v, w, drive, stand, self.config.clear_m)

@@ -218,7 +218,13 @@ def test_eval_cli_gate_reports_its_settings_and_where_people_were_met(model, cap
     rc = main([*args, "20", "--gate-walkways"])
     r = json.loads(capsys.readouterr().out, parse_constant=_no_constants)
     assert rc == 0 and r["shield"] is False
-    assert r["gate"] == {"clear_m": 50.0, "range_m": 20.0, "horizon_s": 4.0, "walkways": True}
+    assert r["gate"] == {
+        "clear_m": 50.0,
+        "range_m": 20.0,
+        "horizon_s": 4.0,
+        "walkways": True,
+        "outside_only": False,
+    }
     # Someone is always in sight and closer than 50 m: the gate holds the robot, except when
     # standing would be worse than driving on.
     assert r["gate_stop_share"] > 0.5 and r["success_rate"] == 0.0
@@ -233,6 +239,7 @@ def test_eval_cli_rejects_bad_gate_options_in_one_line(model, capsys):
     for args, needle in [
         (["--gate-range-m", "8"], "--gate-range-m: only with --gate-m"),
         (["--gate-walkways"], "--gate-walkways: only with --gate-m"),
+        (["--gate-outside-only"], "--gate-outside-only: only with --gate-m"),
         (["--gate-m", "-1"], "--gate: gate clear_m: must be > 0, got -1.0"),
         (["--gate-m", "0.3", "--gate-horizon-s", "inf"], "gate horizon_s: expected a finite"),
         (["--gate-m", "0.3", "--shield"], "--gate-m: not with --shield"),

@@ -40,8 +40,17 @@ def test_gate_command_stops_only_when_driving_is_the_danger():
     gate = ConflictGate(GateConfig(clear_m=0.3, walkways=True), load_field(DEMO_FIELD))
     assert gate.walkways is not None and len(gate.walkways) == 2
     assert gate(0.2, 0.0, PATH, 0, (0.0, 0.0), np.zeros((0, 2)), np.zeros((0, 2)))[2] is False
-    drive, stand = gate.clearances(PATH, 0, (0.0, 0.0), [[0.6, -2.0]], [[0.0, 1.0]])
+    crossing = ([[0.6, -2.0]], [[0.0, 1.0]])  # north across the path ahead, 1 m/s
+    drive, stand = gate.clearances(PATH, 0, (0.0, 0.0), *crossing)
     assert drive == 0.0 and stand == pytest.approx(0.6 - CONFLICT_RADIUS_M, abs=1e-9)
+    assert gate(0.2, 0.5, PATH, 0, (0.0, 0.0), *crossing) == (0.0, 0.0, True)
+    # Outside-only: the same conflict stops the robot outside a walkway, not inside one.
+    cfg = GateConfig(clear_m=0.3, outside_only=True)
+    inside_left = ConflictGate(cfg, load_field(DEMO_FIELD), lambda x, y: x < 0.5)
+    assert inside_left(0.2, 0.5, PATH, 0, (0.0, 0.0), *crossing) == (0.2, 0.5, False)
+    assert inside_left(0.2, 0.5, PATH, 5, (0.6, 0.0), [[1.2, -2.0]], [[0.0, 1.0]])[2] is True
+    with pytest.raises(ValueError, match="outside_only: needs in_walkway"):
+        ConflictGate(cfg, load_field(DEMO_FIELD))
 
 
 @pytest.mark.parametrize(
@@ -51,6 +60,7 @@ def test_gate_command_stops_only_when_driving_is_the_danger():
         ({"range_m": float("nan")}, "gate range_m: expected a finite number"),
         ({"horizon_s": True}, "gate horizon_s: expected a finite number"),
         ({"walkways": 1}, "gate walkways: expected true or false"),
+        ({"outside_only": "yes"}, "gate outside_only: expected true or false"),
     ],
 )
 def test_gate_config_names_the_bad_value(kw, needle):

@@ -40,6 +40,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     g.add_argument(
         "--gate-walkways", action="store_true", help="also predict people along the walkways"
     )
+    g.add_argument("--gate-outside-only", action="store_true", help="never stop inside a walkway")
     p.add_argument(
         "--write-card",
         action="store_true",
@@ -87,8 +88,14 @@ def _env_kwargs(a: argparse.Namespace) -> dict | None:
     opts = {"range_m": a.gate_range_m, "horizon_s": a.gate_horizon_s}
     if a.gate_m is None:
         given = [f"--gate-{k.replace('_', '-')}" for k, v in opts.items() if v is not None]
-        if a.gate_walkways:
-            given.append("--gate-walkways")
+        given += [
+            f
+            for f, on in (
+                ("--gate-walkways", a.gate_walkways),
+                ("--gate-outside-only", a.gate_outside_only),
+            )
+            if on
+        ]
         if given:
             raise UserError(f"{', '.join(given)}: only with --gate-m (the gate's threshold)")
         return {"shield": True} if a.shield else None
@@ -98,7 +105,9 @@ def _env_kwargs(a: argparse.Namespace) -> dict | None:
 
     kw = {k: v for k, v in opts.items() if v is not None}
     try:
-        gate = GateConfig(clear_m=a.gate_m, walkways=a.gate_walkways, **kw)
+        gate = GateConfig(
+            clear_m=a.gate_m, walkways=a.gate_walkways, outside_only=a.gate_outside_only, **kw
+        )
     except ValueError as e:
         raise UserError(f"--gate: {e}") from None
     return {"gate": gate}
