@@ -113,6 +113,7 @@ from ugv_stack.policy.observation import (
     walkway_entries,
 )
 from ugv_stack.safety.supervisor import SafetyInputs, SafetySupervisor
+from ugv_stack.safety.walkways import Walkways
 
 CONTROL_DT = 0.1  # control period [s]
 SUCCESS_RADIUS_M = 0.20  # robot centre to spray point [m]
@@ -177,6 +178,7 @@ class FarmNavEnv(gym.Env):
         self.gate = gate
         self._gate: ConflictGate | None = None
         self._gate_field: FieldMap | None = None
+        self._walk_cache: tuple[FieldMap, Walkways | None] | None = None
         self.global_plan = global_plan
         self.encounter_prob = float(encounter_prob)
         self.encounter_route = bool(encounter_route)
@@ -422,7 +424,9 @@ class FarmNavEnv(gym.Env):
             )
         if lay.conflict:
             tr = self._tracker
-            cf = conflict_entries(lay, tr.path, tr.carrot_index, (pose.x, pose.y), *seen)
+            wk = self._walkways(self.field) if lay.conflict_walkways else None
+            along = wk.follow if wk is not None else None
+            cf = conflict_entries(lay, tr.path, tr.carrot_index, (pose.x, pose.y), *seen, along)
         self._sensor_hist.append((sectors, dist, ang, people, ww, cf))
         s_obs, d_obs, a_obs, p_obs, w_obs, c_obs = self._sensor_hist[0]  # latency: the oldest
         obs = build_observation(lay, s_obs, d_obs, a_obs, self._prev_action, p_obs, w_obs, c_obs)
@@ -469,6 +473,12 @@ class FarmNavEnv(gym.Env):
         """Sector minima [m] of ``scan`` exactly as the onboard runtime computes them."""
         lay = self.layout
         return scan_sectors(clean_scan(scan), lay.n_sectors, lay.fov_rad).minima
+
+    def _walkways(self, fm: FieldMap) -> Walkways | None:
+        """The field's walkways for predicting people along them (None: nobody walks there)."""
+        if self._walk_cache is None or self._walk_cache[0] is not fm:
+            self._walk_cache = (fm, Walkways(fm.people) if fm.people else None)
+        return self._walk_cache[1]
 
     def in_walkway(self, x: float, y: float) -> bool:
         """Whether (x, y) [m] (field frame) is in one of this episode's field's walkways."""

@@ -18,6 +18,7 @@ from ugv_stack.policy.observation import (
     build_observation,
     conflict_entries,
 )
+from ugv_stack.safety.walkways import Walkways
 
 LAY4 = DEFAULT_LAYOUT.with_conflict()
 PATH = np.column_stack([np.arange(0.1, 5.01, 0.1), np.zeros(50)])  # east along y = 0
@@ -34,6 +35,18 @@ def test_layout_v4_appends_two_entries_at_the_end():
     assert ObservationLayout.from_dict(LAY4.to_dict()) == LAY4
     with pytest.raises(ModelError, match="version is 1 in the card, the runtime produces 4"):
         check_layout({"observation": DEFAULT_LAYOUT.to_dict()}, LAY4)
+
+
+def test_layout_v5_predicts_along_walkways_in_the_same_two_entries():
+    lay5 = LAY4.with_conflict(True, walkways=True)
+    assert lay5.version == 5 and lay5.conflict_walkways and lay5.size == LAY4.size
+    assert lay5.with_people(2).version == 5 and lay5.with_walkway().version == 5
+    assert LAY4.with_conflict(False, walkways=True).conflict_walkways is False
+    assert runtime_layout(lay5) == lay5 and runtime_layout(LAY4) == LAY4
+    with pytest.raises(ModelError, match="conflict_walkways must be true or false"):
+        runtime_layout(ObservationLayout(**{**lay5.to_dict(), "conflict_walkways": "yes"}))
+    with pytest.raises(ModelError, match="version is 4 in the card, the runtime produces 5"):
+        check_layout({"observation": LAY4.to_dict()}, lay5)
 
 
 def test_runtime_layout_takes_the_cards_conflict_settings_and_checks_them():
@@ -135,15 +148,15 @@ def test_env_conflict_entries_keep_the_people_slots_draws():
 
 
 class _Recorder:
-    """The heading heuristic on a v4 observation; records the conflict entries and what
-    :func:`conflict_entries` gives on the runtime's own tracks, plan and pose at that moment."""
+    """The heading heuristic on a v4 (or v5) observation; records the conflict entries and what
+    :func:`conflict_entries` gives on the runtime's own tracks, plan and pose at that moment
+    (v5: with the runtime's field's walkways as the second prediction)."""
 
-    layout = LAY4
-
-    def __init__(self) -> None:
+    def __init__(self, layout=LAY4) -> None:
+        self.layout = layout
         self.rt = None
         self.pairs: list[tuple[np.ndarray, np.ndarray]] = []
-        self._drive = HeadingPolicy(LAY4)
+        self._drive = HeadingPolicy(layout)
 
     def __call__(self, obs):
         rt = self.rt
@@ -153,12 +166,16 @@ class _Recorder:
         pos = np.array([t.position for t in tracks]).reshape(-1, 2)
         vel = np.array([t.velocity for t in tracks]).reshape(-1, 2)
         g = rt.goal
-        want = conflict_entries(LAY4, g.path, g.progress, (pose.x, pose.y), pos, vel)
+        along = Walkways(rt.field.people).follow if self.layout.conflict_walkways else None
+        want = conflict_entries(self.layout, g.path, g.progress, (pose.x, pose.y), pos, vel, along)
         self.pairs.append((np.array(obs[-2:]), want.astype(np.float32)))
         return self._drive(obs)
 
 
-def test_runtime_fills_the_conflict_entries_from_its_tracks_and_plan():
+@pytest.mark.parametrize(
+    "layout", [LAY4, LAY4.with_conflict(True, walkways=True)], ids=["v4", "v5"]
+)
+def test_runtime_fills_the_conflict_entries_from_its_tracks_and_plan(layout):
     """The SIL robot drives east across a person's route (x = 4 m, 0.6 m/s north-south)."""
     from sim.sil import SilSession
 
@@ -169,7 +186,7 @@ def test_runtime_fills_the_conflict_entries_from_its_tracks_and_plan():
             "people": [{"waypoints": [[4.0, 0.5], [4.0, 7.5]], "speed": 0.6, "loop": False}],
         }
     )
-    pol = _Recorder()
+    pol = _Recorder(layout)
     s = SilSession(fm, pol, start=Pose2D(1.5, 2.0, 0.0), seed=0, mode="dynamic")
     pol.rt = s.runtime
     s.set_goal(Goal("across", 6.5, 2.0, "P1"))

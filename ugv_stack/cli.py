@@ -20,6 +20,7 @@ COMMANDS = {
     "demo": "ugv_stack.commands.demo",
     "sim": "ugv_stack.commands.sim",
     "train": "ugv_stack.commands.train",
+    "distill": "ugv_stack.commands.distill",
     "export": "ugv_stack.commands.export",
     "eval": "ugv_stack.commands.evaluate",
     "run": "ugv_stack.commands.onboard",

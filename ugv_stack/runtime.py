@@ -614,7 +614,12 @@ class Runtime:
                 if lay.people_k:
                     people = people_slots(lay, pose, pos, vel)
                 if lay.conflict:
-                    cf = conflict_entries(lay, g.path, g.progress, (pose.x, pose.y), pos, vel)
+                    along = (
+                        self._walkways.follow if lay.conflict_walkways and self._walkways else None
+                    )
+                    cf = conflict_entries(
+                        lay, g.path, g.progress, (pose.x, pose.y), pos, vel, along
+                    )
             if lay.walkway:
                 ww = walkway_entries(lay, g.path, g.progress, (pose.x, pose.y), self._in_walkway)
             obs = build_observation(

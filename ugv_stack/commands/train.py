@@ -68,6 +68,11 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="with --conflict: prediction horizon of the conflict entries [s] (default 4)",
     )
     p.add_argument(
+        "--conflict-walkways",
+        action="store_true",
+        help="with --conflict: also predict people along the map's walkways (layout version 5)",
+    )
+    p.add_argument(
         "--people",
         type=int,
         default=0,

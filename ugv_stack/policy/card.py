@@ -80,8 +80,13 @@ def runtime_layout(card_lay: ObservationLayout, where: str = "model card") -> Ob
             raise ModelError(
                 f"{where}: observation layout: {name} must be in (0, {hi:g}], got {v!r}"
             )
+    cw = card_lay.conflict_walkways
+    if not isinstance(cw, bool):
+        raise ModelError(
+            f"{where}: observation layout: conflict_walkways must be true or false, got {cw!r}"
+        )
     conf = {k: float(getattr(card_lay, k)) for k in CONFLICT_LIMITS}
-    return replace(lay.with_conflict(True), **conf)
+    return replace(lay.with_conflict(True, walkways=cw), **conf)
 
 
 def check_layout(card: dict, expected: ObservationLayout, where: str = "model card") -> None:

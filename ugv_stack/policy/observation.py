@@ -43,6 +43,11 @@ the first entry is a decision a network can learn, where the people slots leave 
 kinematics to learn as well. (In that session's two 30-35 minute runs it did not learn it:
 BENCHMARKS.md, Training.)
 
+Version 5 (``conflict_walkways``) predicts each person also along the map's walkway they are
+walking, round its corners (``ugv_stack.safety.walkways``, as the supervisor does), and the
+closer prediction counts: a worker on the headland loop turns at its corner, into a robot the
+straight line called safe. The same two entries, so version 4's index table holds.
+
 The goal is the local sub-goal handed to the policy (a point on the global path, or the spray
 point when it is closer). Action ``a`` in [-1, 1]^2 maps to v = (a0 + 1) / 2 * V_MAX [m/s] and
 w = a1 * W_MAX [rad/s]; the exported ONNX graph outputs (v, w) directly.
@@ -87,6 +92,7 @@ class ObservationLayout:
     conflict: bool = False  # conflict entries (version 4)
     conflict_horizon_s: float = 4.0  # prediction horizon of the conflict entries [s]
     conflict_norm_m: float = 1.0  # clearance normalisation [m]
+    conflict_walkways: bool = False  # people also predicted along the walkways (version 5)
 
     @property
     def size(self) -> int:
@@ -109,18 +115,29 @@ class ObservationLayout:
 
     def with_people(self, k: int) -> ObservationLayout:
         """This layout with ``k`` people slots (version 2 when ``k`` > 0)."""
-        return replace(self, people_k=int(k), version=_version(int(k), self.walkway, self.conflict))
+        return replace(
+            self,
+            people_k=int(k),
+            version=_version(int(k), self.walkway, self.conflict, self.conflict_walkways),
+        )
 
     def with_walkway(self, on: bool = True) -> ObservationLayout:
         """This layout with (or without) the walkway entries (version 3 with them)."""
         return replace(
-            self, walkway=bool(on), version=_version(self.people_k, bool(on), self.conflict)
+            self,
+            walkway=bool(on),
+            version=_version(self.people_k, bool(on), self.conflict, self.conflict_walkways),
         )
 
-    def with_conflict(self, on: bool = True) -> ObservationLayout:
-        """This layout with (or without) the conflict entries (version 4 with them)."""
+    def with_conflict(self, on: bool = True, walkways: bool = False) -> ObservationLayout:
+        """This layout with (or without) the conflict entries (version 4 with them, 5 when
+        ``walkways`` also predicts people along the map's walkways)."""
+        on, ww = bool(on), bool(on) and bool(walkways)
         return replace(
-            self, conflict=bool(on), version=_version(self.people_k, self.walkway, bool(on))
+            self,
+            conflict=on,
+            conflict_walkways=ww,
+            version=_version(self.people_k, self.walkway, on, ww),
         )
 
     def to_dict(self) -> dict:
@@ -135,8 +152,10 @@ class ObservationLayout:
         return cls(**d)
 
 
-def _version(people_k: int, walkway: bool, conflict: bool = False) -> int:
-    return 4 if conflict else 3 if walkway else (2 if people_k > 0 else 1)
+def _version(people_k: int, walkway: bool, conflict: bool = False, cf_walk: bool = False) -> int:
+    if conflict:
+        return 5 if cf_walk else 4
+    return 3 if walkway else (2 if people_k > 0 else 1)
 
 
 DEFAULT_LAYOUT = ObservationLayout()

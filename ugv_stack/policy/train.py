@@ -65,6 +65,7 @@ class TrainSpec:
     conflict: bool = False  # conflict entries in the observation (layout version 4)
     conflict_range_m: float | None = None  # people seen this far for them (None: the layout's)
     conflict_horizon_s: float | None = None  # their prediction horizon (None: the layout's)
+    conflict_walkways: bool = False  # people also predicted along the walkways (version 5)
     encounters: float = 0.0  # share of episodes in which a person walks into the parked robot
     encounter_route: bool = False  # ... into the robot driving its route, instead
     save_buffer: bool = False
@@ -92,7 +93,7 @@ def spec_layout(spec: TrainSpec) -> ObservationLayout:
     lay = DEFAULT_LAYOUT.with_people(spec.people).with_walkway(spec.walkway)
     if not spec.conflict:
         return lay
-    lay = lay.with_conflict(True)
+    lay = lay.with_conflict(True, walkways=spec.conflict_walkways)
     if spec.conflict_range_m is not None:
         lay = replace(lay, people_range_m=float(spec.conflict_range_m))
     if spec.conflict_horizon_s is not None:
@@ -251,6 +252,7 @@ class Trainer:
             spec.conflict = old.conflict
             spec.conflict_range_m = old.conflict_range_m
             spec.conflict_horizon_s = old.conflict_horizon_s
+            spec.conflict_walkways = old.conflict_walkways
             spec.encounters = old.encounters
             spec.encounter_route = old.encounter_route
             spec.env_kwargs = dict(old.env_kwargs or {})  # e.g. --shield: as it was
@@ -572,9 +574,10 @@ def spec_from_args(a) -> TrainSpec:
         raise UserError("--encounters: encounters need people; give --mode dynamic")
     if a.encounter_route and not a.encounters:
         raise UserError("--encounter-route: places the encounters of --encounters P; give P > 0")
-    if (a.conflict_range_m or a.conflict_horizon_s) and not a.conflict:
+    if (a.conflict_range_m or a.conflict_horizon_s or a.conflict_walkways) and not a.conflict:
         raise UserError(
-            "--conflict-range-m / --conflict-horizon-s: set the conflict entries; give --conflict"
+            "--conflict-range-m / --conflict-horizon-s / --conflict-walkways: set the conflict "
+            "entries; give --conflict"
         )
     for flag, v, key, why in (  # the bounds the runtime will check the model's card against
         ("--conflict-range-m", a.conflict_range_m, "people_range_m", "the people tracker's range"),
@@ -622,6 +625,7 @@ def spec_from_args(a) -> TrainSpec:
         conflict=a.conflict,
         conflict_range_m=a.conflict_range_m,
         conflict_horizon_s=a.conflict_horizon_s,
+        conflict_walkways=a.conflict_walkways,
         encounters=a.encounters,
         encounter_route=a.encounter_route,
         save_buffer=a.save_buffer,

@@ -1,0 +1,67 @@
+"""``ugv-stack distill --teacher model.onnx --out runs/NAME``: DAgger into one network."""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+from ugv_stack.commands.argtypes import nonneg_int
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "distill",
+        help="distil a policy and the conflict gate into one network (DAgger)",
+        description="The teacher: an exported policy with the outside-walkway stop rule of "
+        "`eval --gate-m`, computed from the observation. The student sees the teacher's "
+        "observation plus walkway and walkway-aware conflict entries (layout 5). Writes "
+        "OUT/student.pt (export it with `ugv-stack export`), OUT/rounds.csv and OUT/rounds.png.",
+    )
+    p.add_argument(
+        "--teacher",
+        default=None,
+        help="ONNX policy without conflict entries (default: the shipped TD3 model, td3_farm.onnx)",
+    )
+    p.add_argument("--out", required=True, help="run directory")
+    p.add_argument("--gate-m", type=float, default=0.3, help="the rule's stop threshold [m]")
+    p.add_argument("--episodes", type=int, default=300, help="episodes per round")
+    p.add_argument("--rounds", type=int, default=4, help="rounds with the student driving")
+    p.add_argument("--epochs", type=int, default=20, help="passes over the data per round")
+    p.add_argument("--seed", type=nonneg_int, default=0)
+    p.add_argument("--workers", type=int, default=2, help="worker processes")
+    p.add_argument("--field", metavar="FILE", help="one field map (default: generated fields)")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.add_argument("--no-progress", action="store_true")
+    p.set_defaults(func=_run)
+
+
+def _run(a: argparse.Namespace) -> int:
+    import shlex
+    import sys
+    from pathlib import Path
+
+    from ugv_stack.policy.distill import TEACHER_MODEL, DistillConfig, distill
+
+    cfg = DistillConfig(
+        teacher=a.teacher or str(TEACHER_MODEL),
+        gate_m=a.gate_m,
+        episodes=a.episodes,
+        rounds=a.rounds,
+        epochs=a.epochs,
+        seed=a.seed,
+        workers=a.workers,
+        field=a.field,
+    )
+    command = "ugv-stack " + " ".join(shlex.quote(x) for x in sys.argv[1:])
+    res = distill(cfg, Path(a.out), command, progress=not (a.no_progress or a.json))
+    if a.json:
+        print(json.dumps(res))
+    else:
+        for r in res["rounds"]:
+            print(
+                f"round {r['round']} ({r['driver']}): success {r['success_rate']:.1%}, person "
+                f"contacts {r['person_contact_rate']:.1%}, {r['samples']} samples, loss "
+                f"{r['loss']:.4f}"
+            )
+        print(f"wrote {res['checkpoint']} in {res['wall_s']:.0f} s")
+    return 0
