@@ -128,9 +128,12 @@ def test_a_small_distillation_exports_and_loads_in_the_runtime(tmp_path, capsys,
         (["--rounds", "-1"], "--rounds: must be >= 0"),
         (["--gate-m", "nan"], "--gate-m: must be a finite number > 0"),
         (["--teacher", "nope.onnx"], "--teacher: nope.onnx: model file not found"),
+        (["--field", "{tmp}/goals.yaml"], "goals.yaml: size: missing"),
     ],
 )
 def test_distill_rejects_bad_arguments_in_one_line(tmp_path, capsys, extra, needle):
+    (tmp_path / "goals.yaml").write_text("crops: []\n")
+    extra = [e.replace("{tmp}", str(tmp_path)) for e in extra]
     rc = main(["distill", "--out", str(tmp_path / "x"), *extra])
     cap = capsys.readouterr()
     err = cap.err.strip().splitlines()

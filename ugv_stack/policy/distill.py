@@ -79,6 +79,10 @@ class DistillConfig:
             raise UserError(f"--teacher: {self.teacher}: model file not found")
         if self.field and not Path(self.field).is_file():
             raise UserError(f"--field: {self.field}: file not found")
+        if self.field:  # a file that is not a field map fails here, before any run directory
+            from ugv_stack.field import load_field
+
+            load_field(self.field)
 
 
 def student_layout(teacher: ObservationLayout) -> ObservationLayout:
