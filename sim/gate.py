@@ -26,7 +26,7 @@ from dataclasses import asdict, dataclass, replace
 import numpy as np
 
 from ugv_stack.field import FieldMap
-from ugv_stack.policy.observation import DEFAULT_LAYOUT, conflict_entries
+from ugv_stack.policy.observation import DEFAULT_LAYOUT, conflict_entries, conflict_says_stop
 from ugv_stack.safety.walkways import Walkways
 
 GATE_NORM_M = 1000.0  # the entries' normalisation here: large, so they stay in metres
@@ -66,7 +66,7 @@ def gate_command(
 ) -> tuple[float, float, bool]:
     """(v [m/s], w [rad/s], stopped): (0, 0, True) when driving on is predicted to come closer
     than ``clear_m`` [m] to someone (``drive_m``) and standing (``stand_m``) is no worse."""
-    if drive_m < clear_m and stand_m >= drive_m:
+    if conflict_says_stop(drive_m, stand_m, clear_m):
         return 0.0, 0.0, True
     return v, w, False
 

@@ -78,11 +78,13 @@ def test_fit_learns_the_stop_rule_on_constructed_observations():
         [_obs(float(rng.random() < 0.5), rng.uniform(0, 1), rng.uniform(0, 1)) for _ in range(n)]
     )
     go = np.array([0.9, 0.0], np.float32)
-    ys = np.stack([teacher_action(o, go, LAY, 0.3)[0] for o in xs])
+    labels = [teacher_action(o, go, LAY, 0.3) for o in xs]
+    ys = np.stack([a for a, _ in labels])
+    stops = np.array([s for _, s in labels])
     cfg = DistillConfig(teacher=str(TEACHER_MODEL), epochs=40, lr=1e-3, hidden=(64, 64))
     torch.manual_seed(0)
     actor = Actor(LAY.size, 2, (64, 64))
-    fit(actor, xs[:5000], ys[:5000], cfg, seed=0)
+    fit(actor, xs[:5000], ys[:5000], stops[:5000], cfg, seed=0)
     with torch.no_grad():
         pred = actor(torch.from_numpy(xs[5000:])).numpy()
     stop_true = ys[5000:, 0] < 0

@@ -33,7 +33,7 @@ import torch
 from ugv_stack.errors import UserError
 from ugv_stack.policy.card import check_layout, runtime_layout
 from ugv_stack.policy.nets import Actor
-from ugv_stack.policy.observation import ObservationLayout
+from ugv_stack.policy.observation import ObservationLayout, conflict_says_stop
 from ugv_stack.policy.splits import TRAIN_FIELD_SEEDS
 
 MODELS = Path(__file__).resolve().parent / "models"
@@ -100,7 +100,7 @@ def teacher_action(
     policy's own (normalised) action on its part of it: (action, stopped)."""
     inside = obs[lay.walkway_offset] >= 0.5
     drive, stand = obs[lay.conflict_offset : lay.conflict_offset + 2] * lay.conflict_norm_m
-    if not inside and drive < gate_m and stand >= drive:
+    if not inside and conflict_says_stop(drive, stand, gate_m):
         return STOP.copy(), True
     return policy_action.astype(np.float32), False
 
@@ -139,8 +139,9 @@ def _env(cfg: DistillConfig, lay: ObservationLayout):
     return FarmNavEnv(**kw)
 
 
-def _episodes(args) -> tuple[np.ndarray, np.ndarray, list[str]]:
-    """One worker's episodes: observations, the teacher's labels and the outcomes."""
+def _episodes(args) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[str]]:
+    """One worker's episodes: observations, the teacher's labels, whether each label is the
+    rule's stop, and the outcomes."""
     cfg, lay, seeds, student_state = args
     from ugv_stack.policy.onnx_runner import OnnxPolicy
 
@@ -153,13 +154,13 @@ def _episodes(args) -> tuple[np.ndarray, np.ndarray, list[str]]:
         student.load_state_dict(student_state)
         student.eval()
     env = _env(cfg, lay)
-    xs, ys, outcomes = [], [], []
+    xs, ys, stops, outcomes = [], [], [], []
     for s in seeds:
         obs, info = env.reset(seed=int(s))
         while True:
             v, w = teacher(obs[: tl.size])
             pa = np.array([2.0 * v / tl.v_max - 1.0, w / tl.w_max], np.float32)
-            label, _ = teacher_action(obs, pa, lay, cfg.gate_m)
+            label, stopped = teacher_action(obs, pa, lay, cfg.gate_m)
             if student is None:
                 act = label
             else:
@@ -167,16 +168,17 @@ def _episodes(args) -> tuple[np.ndarray, np.ndarray, list[str]]:
                     act = student(torch.from_numpy(obs[None])).numpy()[0]
             xs.append(obs)
             ys.append(label)
+            stops.append(stopped)
             obs, _, term, trunc, info = env.step(np.clip(act, -1.0, 1.0))
             if term or trunc:
                 break
         outcomes.append(str(info["outcome"]))
     env.close()
-    return np.asarray(xs, np.float32), np.asarray(ys, np.float32), outcomes
+    return np.asarray(xs, np.float32), np.asarray(ys, np.float32), np.asarray(stops, bool), outcomes
 
 
 def collect(cfg, lay, seeds, student_state, bar=None):
-    """Run ``seeds`` in ``cfg.workers`` processes; returns (obs, labels, outcomes)."""
+    """Run ``seeds`` in ``cfg.workers`` processes; returns (obs, labels, stops, outcomes)."""
     chunks = [list(c) for c in np.array_split(seeds, max(1, cfg.workers) * 6) if len(c)]
     parts = []
     if cfg.workers <= 1:
@@ -189,19 +191,25 @@ def collect(cfg, lay, seeds, student_state, bar=None):
             for part in pool.imap(_episodes, [(cfg, lay, c, student_state) for c in chunks]):
                 parts.append(part)
                 if bar is not None:
-                    bar.update(len(part[2]))
-    xs = np.concatenate([p[0] for p in parts])
-    ys = np.concatenate([p[1] for p in parts])
-    return xs, ys, [o for p in parts for o in p[2]]
+                    bar.update(len(part[3]))
+    xs, ys, stops = (np.concatenate([p[k] for p in parts]) for k in range(3))
+    return xs, ys, stops, [o for p in parts for o in p[3]]
 
 
-def fit(actor: Actor, xs: np.ndarray, ys: np.ndarray, cfg: DistillConfig, seed: int) -> float:
-    """``cfg.epochs`` passes of weighted MSE on the normalised action; the last pass's mean loss."""
+def fit(
+    actor: Actor,
+    xs: np.ndarray,
+    ys: np.ndarray,
+    stops: np.ndarray,
+    cfg: DistillConfig,
+    seed: int,
+) -> float:
+    """``cfg.epochs`` passes of MSE on the normalised action, the rule's stops (``stops``)
+    weighing ``cfg.stop_weight``; the last pass's mean loss."""
     gen = torch.Generator().manual_seed(seed)
     opt = torch.optim.Adam(actor.parameters(), lr=cfg.lr)
     x, y = torch.from_numpy(xs), torch.from_numpy(ys)
-    stop = (y[:, 0] <= -1.0 + 1e-6) & (y[:, 1].abs() < 1e-6)
-    weight = torch.where(stop, float(cfg.stop_weight), 1.0)
+    weight = torch.where(torch.from_numpy(stops), float(cfg.stop_weight), 1.0)
     loss_sum = 0.0
     actor.train()
     for _ in range(cfg.epochs):
@@ -248,12 +256,18 @@ def distill(cfg: DistillConfig, out: Path, command: str = "", progress: bool = T
     t0 = time.monotonic()
     xs = np.zeros((0, lay.size), np.float32)
     ys = np.zeros((0, 2), np.float32)
+    stops = np.zeros(0, bool)
     rows = []
     for rnd in range(cfg.rounds + 1):
         state = None if rnd == 0 else {k: v.clone() for k, v in actor.state_dict().items()}
-        x, y, outcomes = collect(cfg, lay, episode_seeds(cfg.seed, rnd, cfg.episodes), state, bar)
-        xs, ys = np.concatenate([xs, x]), np.concatenate([ys, y])
-        loss = fit(actor, xs, ys, cfg, cfg.seed * 1000 + rnd)
+        seeds = episode_seeds(cfg.seed, rnd, cfg.episodes)
+        x, y, st, outcomes = collect(cfg, lay, seeds, state, bar)
+        xs, ys, stops = (
+            np.concatenate([xs, x]),
+            np.concatenate([ys, y]),
+            np.concatenate([stops, st]),
+        )
+        loss = fit(actor, xs, ys, stops, cfg, cfg.seed * 1000 + rnd)
         n = len(outcomes)
         row = {
             "round": rnd,
@@ -264,7 +278,7 @@ def distill(cfg: DistillConfig, out: Path, command: str = "", progress: bool = T
             "crop_contact_rate": sum(o == "crop_contact" for o in outcomes) / n,
             "collision_rate": sum(o == "collision" for o in outcomes) / n,
             "samples": len(xs),
-            "stop_share": float(((ys[:, 0] <= -1.0 + 1e-6) & (ys[:, 1] == 0)).mean()),
+            "stop_share": float(stops.mean()),
             "loss": loss,
             "wall_s": time.monotonic() - t0,
         }

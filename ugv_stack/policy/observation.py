@@ -264,6 +264,13 @@ def conflict_entries(
     return np.minimum(np.maximum(out, 0.0), 1.0)
 
 
+def conflict_says_stop(drive_m: float, stand_m: float, clear_m: float) -> bool:
+    """The stop rule on the two conflict clearances [m]: driving on is predicted to come closer
+    than ``clear_m`` to someone and standing is no worse (the gate's and the distilled teacher's
+    rule)."""
+    return drive_m < clear_m and stand_m >= drive_m
+
+
 def walkway_entries(
     layout: ObservationLayout,
     path: np.ndarray,
