@@ -99,6 +99,7 @@ from ugv_stack.perception.ekf import EstimatedState
 from ugv_stack.perception.scan import clean_scan, scan_sectors
 from ugv_stack.perception.tracker import Track
 from ugv_stack.planning import LOS_CLEARANCE_M, Grid, build_grid
+from ugv_stack.policy.motions import MOTION_ENTRIES, motion_entries
 from ugv_stack.policy.observation import (
     CONFLICT_ENTRIES,
     PERSON_SLOT,
@@ -213,6 +214,9 @@ class FarmNavEnv(gym.Env):
         if layout.conflict:
             low = np.concatenate([low, [0.0] * CONFLICT_ENTRIES])
             high = np.concatenate([high, [1.0] * CONFLICT_ENTRIES])
+        if layout.motions:
+            low = np.concatenate([low, [0.0] * MOTION_ENTRIES])
+            high = np.concatenate([high, [1.0] * MOTION_ENTRIES])
         self.observation_space = gym.spaces.Box(
             low.astype(np.float32), high.astype(np.float32), dtype=np.float32
         )
@@ -414,7 +418,7 @@ class FarmNavEnv(gym.Env):
             self._sectors = self.sectors(self._scan)
         sectors = self._sectors
         lay = self.layout
-        seen = self._people_seen() if lay.people_k or lay.conflict else None
+        seen = self._people_seen() if lay.people_k or lay.conflict or lay.motions else None
         people = people_slots(lay, pose, *seen) if lay.people_k else None
         ww = cf = None
         if lay.walkway:
@@ -427,9 +431,22 @@ class FarmNavEnv(gym.Env):
             wk = self._walkways(self.field) if lay.conflict_walkways else None
             along = wk.follow if wk is not None else None
             cf = conflict_entries(lay, tr.path, tr.carrot_index, (pose.x, pose.y), *seen, along)
-        self._sensor_hist.append((sectors, dist, ang, people, ww, cf))
-        s_obs, d_obs, a_obs, p_obs, w_obs, c_obs = self._sensor_hist[0]  # latency: the oldest
-        obs = build_observation(lay, s_obs, d_obs, a_obs, self._prev_action, p_obs, w_obs, c_obs)
+        mo = None
+        if lay.motions:
+            wk = self._walkways(self.field) if lay.conflict_walkways else None
+            mo = motion_entries(
+                (pose.x, pose.y, pose.yaw),
+                *seen,
+                lay.people_range_m,
+                lay.conflict_norm_m,
+                wk.follow if wk is not None else None,
+                self._grid(self.field).clearance_at,
+            )
+        self._sensor_hist.append((sectors, dist, ang, people, ww, cf, mo))
+        s_obs, d_obs, a_obs, p_obs, w_obs, c_obs, m_obs = self._sensor_hist[0]  # latency: oldest
+        obs = build_observation(
+            lay, s_obs, d_obs, a_obs, self._prev_action, p_obs, w_obs, c_obs, m_obs
+        )
         gd = math.hypot(task.goal[0] - pose.x, task.goal[1] - pose.y)
         info.update(
             outcome=outcome,

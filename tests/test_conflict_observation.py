@@ -4,10 +4,10 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from sim_fixtures import drive_across_the_walker, runtime_view
 
 from ugv_stack.errors import ModelError
 from ugv_stack.field import DEMO_FIELD, field_from_dict, load_field
-from ugv_stack.messages import Goal, Pose2D
 from ugv_stack.policy.card import check_layout, runtime_layout
 from ugv_stack.policy.heuristic import HeadingPolicy
 from ugv_stack.policy.observation import (
@@ -160,11 +160,7 @@ class _Recorder:
 
     def __call__(self, obs):
         rt = self.rt
-        st = rt.last_state
-        pose = rt._to_map(st.pose)
-        tracks = rt.tracker.tracks(stamp=st.stamp)
-        pos = np.array([t.position for t in tracks]).reshape(-1, 2)
-        vel = np.array([t.velocity for t in tracks]).reshape(-1, 2)
+        pose, pos, vel = runtime_view(rt)
         g = rt.goal
         along = Walkways(rt.field.people).follow if self.layout.conflict_walkways else None
         want = conflict_entries(self.layout, g.path, g.progress, (pose.x, pose.y), pos, vel, along)
@@ -177,23 +173,8 @@ class _Recorder:
 )
 def test_runtime_fills_the_conflict_entries_from_its_tracks_and_plan(layout):
     """The SIL robot drives east across a person's route (x = 4 m, 0.6 m/s north-south)."""
-    from sim.sil import SilSession
-
-    fm = field_from_dict(
-        {
-            "name": "crossing",
-            "size": [8.0, 8.0],
-            "people": [{"waypoints": [[4.0, 0.5], [4.0, 7.5]], "speed": 0.6, "loop": False}],
-        }
-    )
     pol = _Recorder(layout)
-    s = SilSession(fm, pol, start=Pose2D(1.5, 2.0, 0.0), seed=0, mode="dynamic")
-    pol.rt = s.runtime
-    s.set_goal(Goal("across", 6.5, 2.0, "P1"))
-    for _ in range(400):
-        _, _, outcome = s.step()
-        if outcome is not None:
-            break
+    drive_across_the_walker(pol)
     got = np.array([p[0] for p in pol.pairs])
     want = np.array([p[1] for p in pol.pairs])
     assert len(got) > 50

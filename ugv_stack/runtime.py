@@ -61,6 +61,7 @@ from ugv_stack.planning import (
     path_length,
     subgoal_in_sight,
 )
+from ugv_stack.policy.motions import motion_entries
 from ugv_stack.policy.observation import (
     DEFAULT_LAYOUT,
     ObservationLayout,
@@ -607,8 +608,8 @@ class Runtime:
             subgoal = (float(carrot[0]), float(carrot[1]))
             gd, ga = goal_in_robot_frame(pose, subgoal)
             lay = self.layout
-            people = ww = cf = None
-            if lay.people_k or lay.conflict:
+            people = ww = cf = mo = None
+            if lay.people_k or lay.conflict or lay.motions:
                 pos = np.array([t.position for t in tracks]).reshape(-1, 2)
                 vel = np.array([t.velocity for t in tracks]).reshape(-1, 2)
                 if lay.people_k:
@@ -620,10 +621,20 @@ class Runtime:
                     cf = conflict_entries(
                         lay, g.path, g.progress, (pose.x, pose.y), pos, vel, along
                     )
+                if lay.motions:
+                    mo = motion_entries(
+                        (pose.x, pose.y, pose.yaw),
+                        pos,
+                        vel,
+                        lay.people_range_m,
+                        lay.conflict_norm_m,
+                        self._walkways.follow if lay.conflict_walkways and self._walkways else None,
+                        self.grid.clearance_at,
+                    )
             if lay.walkway:
                 ww = walkway_entries(lay, g.path, g.progress, (pose.x, pose.y), self._in_walkway)
             obs = build_observation(
-                lay, self.sectors.minima, gd, ga, self.prev_action, people, ww, cf
+                lay, self.sectors.minima, gd, ga, self.prev_action, people, ww, cf, mo
             )
             stages["observe_us"] = (self.clock() - t) * 1e6
             t = self.clock()

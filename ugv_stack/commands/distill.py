@@ -15,7 +15,9 @@ def register(sub: argparse._SubParsersAction) -> None:
         description="The teacher: an exported policy with the outside-walkway stop rule of "
         "`eval --gate-m`, computed from the observation. The student sees the teacher's "
         "observation plus walkway and walkway-aware conflict entries (layout 5). Writes "
-        "OUT/student.pt (export it with `ugv-stack export`), OUT/rounds.csv and OUT/rounds.png.",
+        "OUT/student.pt (export it with `ugv-stack export`), OUT/rounds.csv and OUT/rounds.png. "
+        "With --motions the teacher picks, where the path ahead is not clear, the clearest of a "
+        "fixed set of motions, and the student also sees the motion entries (layout 6).",
     )
     p.add_argument(
         "--teacher",
@@ -24,6 +26,17 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--out", required=True, help="run directory")
     p.add_argument("--gate-m", type=float, default=0.3, help="the rule's stop threshold [m]")
+    p.add_argument(
+        "--motions",
+        action="store_true",
+        help="the motion teacher and layout 6 (default: the stop rule and layout 5)",
+    )
+    p.add_argument(
+        "--cap-m",
+        type=float,
+        default=0.5,
+        help="with --motions: clearance [m] beyond which motions count as equally clear",
+    )
     p.add_argument("--episodes", type=int, default=300, help="episodes per round")
     p.add_argument("--rounds", type=int, default=4, help="rounds with the student driving")
     p.add_argument("--epochs", type=int, default=20, help="passes over the data per round")
@@ -45,6 +58,8 @@ def _run(a: argparse.Namespace) -> int:
     cfg = DistillConfig(
         teacher=a.teacher or str(TEACHER_MODEL),
         gate_m=a.gate_m,
+        motions=a.motions,
+        cap_m=a.cap_m,
         episodes=a.episodes,
         rounds=a.rounds,
         epochs=a.epochs,

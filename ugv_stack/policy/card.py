@@ -57,8 +57,9 @@ CONFLICT_LIMITS = {
 
 def runtime_layout(card_lay: ObservationLayout, where: str = "model card") -> ObservationLayout:
     """The layout the onboard runtime produces for a card: the default sectors and scaling,
-    with the card's number of people slots (0 to ``MAX_PEOPLE_SLOTS``), walkway entries and
-    conflict entries (their horizon, normalisation and people range as the card has them)."""
+    with the card's number of people slots (0 to ``MAX_PEOPLE_SLOTS``), walkway entries,
+    conflict entries (their horizon, normalisation and people range as the card has them) and
+    motion entries."""
     k = card_lay.people_k
     if isinstance(k, bool) or not isinstance(k, int) or not 0 <= k <= MAX_PEOPLE_SLOTS:
         raise ModelError(
@@ -72,6 +73,14 @@ def runtime_layout(card_lay: ObservationLayout, where: str = "model card") -> Ob
     cf = card_lay.conflict
     if not isinstance(cf, bool):
         raise ModelError(f"{where}: observation layout: conflict must be true or false, got {cf!r}")
+    mo = card_lay.motions
+    if not isinstance(mo, bool):
+        raise ModelError(f"{where}: observation layout: motions must be true or false, got {mo!r}")
+    if mo and not cf:
+        raise ModelError(
+            f"{where}: observation layout: motions needs the conflict entries (their people "
+            "range and normalisation)"
+        )
     if not cf:
         return lay
     for name, hi in CONFLICT_LIMITS.items():
@@ -86,7 +95,7 @@ def runtime_layout(card_lay: ObservationLayout, where: str = "model card") -> Ob
             f"{where}: observation layout: conflict_walkways must be true or false, got {cw!r}"
         )
     conf = {k: float(getattr(card_lay, k)) for k in CONFLICT_LIMITS}
-    return replace(lay.with_conflict(True, walkways=cw), **conf)
+    return replace(lay.with_conflict(True, walkways=cw).with_motions(mo), **conf)
 
 
 def check_layout(card: dict, expected: ObservationLayout, where: str = "model card") -> None:

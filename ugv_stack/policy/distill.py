@@ -15,12 +15,19 @@ reinforcement did not work in any run (the contacts are rare and come late); cop
 whose decisions depend only on the observation does, where copying the whole onboard stack did
 not (its stops depend on timers and state the observation does not carry).
 
+With ``motions`` (layout version 6) the teacher does more than stop: where driving the path on
+is predicted to come within ``gate_m`` of someone, it takes the first command of the clearest of
+a fixed set of motions (:func:`ugv_stack.policy.motions.best_motion`; standing is one of them,
+turning away and curving off others), if that is clearer than the path, inside walkways too; the
+student also sees the motion entries the rule reads.
+
 Every setting is in :class:`DistillConfig`. Torch is imported here: training only.
 """
 
 from __future__ import annotations
 
 import csv
+import math
 import multiprocessing as mp
 import sys
 import time
@@ -32,8 +39,9 @@ import torch
 
 from ugv_stack.errors import UserError
 from ugv_stack.policy.card import check_layout, runtime_layout
+from ugv_stack.policy.motions import FIRST_COMMANDS, MOTION_ENTRIES, best_motion
 from ugv_stack.policy.nets import Actor
-from ugv_stack.policy.observation import ObservationLayout, conflict_says_stop
+from ugv_stack.policy.observation import ObservationLayout, conflict_says_stop, twist_to_action
 from ugv_stack.policy.splits import TRAIN_FIELD_SEEDS
 
 MODELS = Path(__file__).resolve().parent / "models"
@@ -50,6 +58,8 @@ class DistillConfig:
 
     teacher: str  # exported ONNX policy (with its card)
     gate_m: float = 0.3  # the rule's stop threshold on the predicted driving clearance [m]
+    motions: bool = False  # the motion teacher and layout 6 (False: the stop rule, layout 5)
+    cap_m: float = 0.5  # motion teacher: clearances beyond this [m] count as equally clear
     episodes: int = 300  # episodes per round
     rounds: int = 4  # DAgger rounds after the teacher's own (round 0)
     epochs: int = 20  # passes over all data collected so far, after each round
@@ -73,8 +83,10 @@ class DistillConfig:
             )
         if self.rounds < 0:
             raise UserError(f"--rounds: must be >= 0, got {self.rounds}")
-        if not (self.gate_m > 0 and np.isfinite(self.gate_m)):
-            raise UserError(f"--gate-m: must be a finite number > 0, got {self.gate_m}")
+        for name in ("gate_m", "cap_m"):
+            v = getattr(self, name)
+            if not (v > 0 and np.isfinite(v)):
+                raise UserError(f"--{name.replace('_', '-')}: must be a finite number > 0, got {v}")
         if not Path(self.teacher).is_file():
             raise UserError(f"--teacher: {self.teacher}: model file not found")
         if self.field and not Path(self.field).is_file():
@@ -85,21 +97,37 @@ class DistillConfig:
             load_field(self.field)
 
 
-def student_layout(teacher: ObservationLayout) -> ObservationLayout:
-    """The teacher's layout plus walkway entries and walkway-aware conflict entries (version 5);
-    the teacher's observation is its first ``teacher.size`` entries."""
+def student_layout(teacher: ObservationLayout, motions: bool = False) -> ObservationLayout:
+    """The teacher's layout plus walkway entries and walkway-aware conflict entries (version 5)
+    and, with ``motions``, the motion entries (version 6); the teacher's observation is its first
+    ``teacher.size`` entries."""
     if teacher.conflict:
         raise UserError("--teacher: its observation has conflict entries already; distil adds them")
-    return teacher.with_walkway(True).with_conflict(True, walkways=True)
+    return teacher.with_walkway(True).with_conflict(True, walkways=True).with_motions(motions)
 
 
 def teacher_action(
-    obs: np.ndarray, policy_action: np.ndarray, lay: ObservationLayout, gate_m: float
+    obs: np.ndarray,
+    policy_action: np.ndarray,
+    lay: ObservationLayout,
+    gate_m: float,
+    cap_m: float = 0.5,
 ) -> tuple[np.ndarray, bool]:
     """The teacher's normalised action for the student's observation ``obs`` given the
-    policy's own (normalised) action on its part of it: (action, stopped)."""
-    inside = obs[lay.walkway_offset] >= 0.5
+    policy's own (normalised) action on its part of it: (action, overridden). Layout 5: the
+    outside-walkway stop rule; layout 6: the clearest motion where the path is not clear."""
     drive, stand = obs[lay.conflict_offset : lay.conflict_offset + 2] * lay.conflict_norm_m
+    if lay.motions:
+        if drive >= gate_m:
+            return policy_action.astype(np.float32), False
+        e = obs[lay.motion_offset : lay.motion_offset + MOTION_ENTRIES] * lay.conflict_norm_m
+        n = lay.n_sectors
+        dist, ang = float(obs[n]) * lay.goal_dist_norm_m, float(obs[n + 1]) * math.pi
+        k, clear = best_motion(e, (dist * math.cos(ang), dist * math.sin(ang)), cap_m)
+        if clear <= drive:
+            return policy_action.astype(np.float32), False
+        return twist_to_action(*FIRST_COMMANDS[k], lay), True
+    inside = obs[lay.walkway_offset] >= 0.5
     if not inside and conflict_says_stop(drive, stand, gate_m):
         return STOP.copy(), True
     return policy_action.astype(np.float32), False
@@ -160,7 +188,7 @@ def _episodes(args) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[str]]:
         while True:
             v, w = teacher(obs[: tl.size])
             pa = np.array([2.0 * v / tl.v_max - 1.0, w / tl.w_max], np.float32)
-            label, stopped = teacher_action(obs, pa, lay, cfg.gate_m)
+            label, stopped = teacher_action(obs, pa, lay, cfg.gate_m, cfg.cap_m)
             if student is None:
                 act = label
             else:
@@ -241,7 +269,7 @@ def distill(cfg: DistillConfig, out: Path, command: str = "", progress: bool = T
 
     cfg.validate()
     teacher = OnnxPolicy(cfg.teacher, expected_layout=None)
-    lay = student_layout(teacher.layout)
+    lay = student_layout(teacher.layout, cfg.motions)
     check_layout({"observation": lay.to_dict()}, runtime_layout(lay, "student layout"))
     tcard = read_card(cfg.teacher)
     out.mkdir(parents=True, exist_ok=True)

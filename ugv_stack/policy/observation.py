@@ -19,6 +19,9 @@ then, with ``walkway``  {0,1}  the robot's centre is in a people's walkway (from
 then, with ``conflict`` [0,1]  predicted clearance [m] between the robot and the people if it
 (2 entries)                  drives its global path at ``v_max``, and if it stands, over
                              ``conflict_horizon_s``, / ``conflict_norm_m`` (1: none closer)
+then, with ``motions``  [0,1]  per motion of ``motions.MOTIONS``: predicted clearance [m] to
+(``MOTION_ENTRIES``)         the people / ``conflict_norm_m``, 0 where it would pass too close
+                             to a plant or stone (``ugv_stack.policy.motions``)
 ====================  =====  ==================================================
 
 People slots (layout version 2, ``people_k`` > 0) hold the nearest tracked people within
@@ -48,6 +51,10 @@ walking, round its corners (``ugv_stack.safety.walkways``, as the supervisor doe
 closer prediction counts: a worker on the headland loop turns at its corner, into a robot the
 straight line called safe. The same two entries, so version 4's index table holds.
 
+Version 6 (``motions``) adds the motion entries: the same question for a fixed set of short
+motions (turning away, curving off, pushing through), because the contacts left after a stop
+rule happen inside walkways, where standing is not safe either (``ugv_stack.policy.motions``).
+
 The goal is the local sub-goal handed to the policy (a point on the global path, or the spray
 point when it is closer). Action ``a`` in [-1, 1]^2 maps to v = (a0 + 1) / 2 * V_MAX [m/s] and
 w = a1 * W_MAX [rad/s]; the exported ONNX graph outputs (v, w) directly.
@@ -62,6 +69,7 @@ from dataclasses import asdict, dataclass, replace
 import numpy as np
 
 from ugv_stack.messages import Pose2D
+from ugv_stack.policy.motions import MOTION_ENTRIES
 
 V_MAX = 0.22  # [m/s] TurtleBot3 Burger
 W_MAX = 2.0  # [rad/s] policy limit (the robot allows 2.84)
@@ -93,10 +101,11 @@ class ObservationLayout:
     conflict_horizon_s: float = 4.0  # prediction horizon of the conflict entries [s]
     conflict_norm_m: float = 1.0  # clearance normalisation [m]
     conflict_walkways: bool = False  # people also predicted along the walkways (version 5)
+    motions: bool = False  # motion entries (version 6)
 
     @property
     def size(self) -> int:
-        return self.conflict_offset + (CONFLICT_ENTRIES if self.conflict else 0)
+        return self.motion_offset + (MOTION_ENTRIES if self.motions else 0)
 
     @property
     def people_offset(self) -> int:
@@ -113,12 +122,19 @@ class ObservationLayout:
         """Index of the first conflict entry."""
         return self.walkway_offset + (WALKWAY_ENTRIES if self.walkway else 0)
 
+    @property
+    def motion_offset(self) -> int:
+        """Index of the first motion entry."""
+        return self.conflict_offset + (CONFLICT_ENTRIES if self.conflict else 0)
+
     def with_people(self, k: int) -> ObservationLayout:
         """This layout with ``k`` people slots (version 2 when ``k`` > 0)."""
         return replace(
             self,
             people_k=int(k),
-            version=_version(int(k), self.walkway, self.conflict, self.conflict_walkways),
+            version=_version(
+                int(k), self.walkway, self.conflict, self.conflict_walkways, self.motions
+            ),
         )
 
     def with_walkway(self, on: bool = True) -> ObservationLayout:
@@ -126,7 +142,9 @@ class ObservationLayout:
         return replace(
             self,
             walkway=bool(on),
-            version=_version(self.people_k, bool(on), self.conflict, self.conflict_walkways),
+            version=_version(
+                self.people_k, bool(on), self.conflict, self.conflict_walkways, self.motions
+            ),
         )
 
     def with_conflict(self, on: bool = True, walkways: bool = False) -> ObservationLayout:
@@ -137,7 +155,17 @@ class ObservationLayout:
             self,
             conflict=on,
             conflict_walkways=ww,
-            version=_version(self.people_k, self.walkway, on, ww),
+            version=_version(self.people_k, self.walkway, on, ww, self.motions),
+        )
+
+    def with_motions(self, on: bool = True) -> ObservationLayout:
+        """This layout with (or without) the motion entries (version 6 with them)."""
+        return replace(
+            self,
+            motions=bool(on),
+            version=_version(
+                self.people_k, self.walkway, self.conflict, self.conflict_walkways, bool(on)
+            ),
         )
 
     def to_dict(self) -> dict:
@@ -152,7 +180,15 @@ class ObservationLayout:
         return cls(**d)
 
 
-def _version(people_k: int, walkway: bool, conflict: bool = False, cf_walk: bool = False) -> int:
+def _version(
+    people_k: int,
+    walkway: bool,
+    conflict: bool = False,
+    cf_walk: bool = False,
+    motions: bool = False,
+) -> int:
+    if motions:
+        return 6
     if conflict:
         return 5 if cf_walk else 4
     return 3 if walkway else (2 if people_k > 0 else 1)
@@ -178,13 +214,16 @@ def build_observation(
     people: np.ndarray | None = None,
     walkway: np.ndarray | tuple[float, float] | None = None,
     conflict: np.ndarray | tuple[float, float] | None = None,
+    motions: np.ndarray | None = None,
 ) -> np.ndarray:
     """Assemble the float32 observation (see the module table).
 
     ``people`` is the output of :func:`people_slots` (ignored, and zeros used, when the layout
     has no people slots or it is None); ``walkway`` that of :func:`walkway_entries` (ignored
     without ``layout.walkway``; None there means "outside, none ahead"); ``conflict`` that of
-    :func:`conflict_entries` (ignored without ``layout.conflict``; None means "nobody near").
+    :func:`conflict_entries` (ignored without ``layout.conflict``; None means "nobody near");
+    ``motions`` that of :func:`~ugv_stack.policy.motions.motion_entries` (ignored without
+    ``layout.motions``; None means "nobody near, nothing in the way").
     """
     s = np.asarray(sector_minima, dtype=np.float64)
     if s.shape != (layout.n_sectors,):
@@ -211,6 +250,11 @@ def build_observation(
         if c.shape != (CONFLICT_ENTRIES,):
             raise ValueError(f"expected {CONFLICT_ENTRIES} conflict entries, got shape {c.shape}")
         parts.append(np.minimum(np.maximum(np.nan_to_num(c, nan=0.0), 0.0), 1.0))
+    if layout.motions:
+        m = np.ones(MOTION_ENTRIES) if motions is None else np.asarray(motions, np.float64)
+        if m.shape != (MOTION_ENTRIES,):
+            raise ValueError(f"expected {MOTION_ENTRIES} motion entries, got shape {m.shape}")
+        parts.append(np.minimum(np.maximum(np.nan_to_num(m, nan=0.0), 0.0), 1.0))
     return np.concatenate(parts).astype(np.float32)
 
 

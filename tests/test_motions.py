@@ -1,0 +1,217 @@
+"""Motion entries (observation layout 6): the motions' geometry, their clearances to people and
+plants, the teacher's choice among them, the layout and its card check, and the simulator and
+the runtime filling them the same way."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from sim_fixtures import drive_across_the_walker, runtime_view
+
+from ugv_stack.errors import ModelError
+from ugv_stack.policy.card import check_layout, runtime_layout
+from ugv_stack.policy.distill import student_layout, teacher_action
+from ugv_stack.policy.heuristic import HeadingPolicy
+from ugv_stack.policy.motions import (
+    FIRST_COMMANDS,
+    MOTION_ENTRIES,
+    MOTION_HORIZON_S,
+    MOTION_RADIUS_M,
+    MOTIONS,
+    ROBOT_FRAME_PATHS,
+    best_motion,
+    motion_entries,
+    motion_paths,
+)
+from ugv_stack.policy.observation import DEFAULT_LAYOUT, ObservationLayout, build_observation
+
+LAY5 = DEFAULT_LAYOUT.with_walkway().with_conflict(True, walkways=True)
+LAY6 = LAY5.with_motions()
+STRAIGHT = MOTIONS.index((0.0, 0.0, 0.22, 0.0))
+STAND = MOTIONS.index((0.0, 0.0, 0.0, 0.0))
+
+
+def test_the_motions_drive_as_a_unicycle_would():
+    end = ROBOT_FRAME_PATHS[:, -1]
+    np.testing.assert_allclose(end[STRAIGHT], [0.22 * MOTION_HORIZON_S, 0.0, 0.0], atol=1e-12)
+    np.testing.assert_allclose(end[STAND], [0.0, 0.0, 0.0])
+    arc = MOTIONS.index((0.0, 0.0, 0.22, 1.0))  # radius 0.22 m about (0, 0.22)
+    r = np.hypot(ROBOT_FRAME_PATHS[arc, :, 0], ROBOT_FRAME_PATHS[arc, :, 1] - 0.22)
+    np.testing.assert_allclose(r, 0.22, atol=1e-12)
+    turn = MOTIONS.index((0.8, 2.0, 0.22, 0.0))  # 1.6 rad in place, then 2.2 s straight
+    np.testing.assert_allclose(
+        end[turn], [0.22 * 2.2 * math.cos(1.6), 0.22 * 2.2 * math.sin(1.6), 1.6], atol=1e-12
+    )
+    assert FIRST_COMMANDS[turn].tolist() == [0.0, 2.0]
+    assert FIRST_COMMANDS[arc].tolist() == [0.22, 1.0]
+    # From a pose: rotated and moved there (facing +y, straight on goes north).
+    p = motion_paths((2.0, 3.0, math.pi / 2))
+    np.testing.assert_allclose(p[STRAIGHT, -1], [2.0, 3.0 + 0.66], atol=1e-12)
+
+
+def test_a_person_ahead_makes_driving_on_the_worst_motion_and_turning_away_clearer():
+    pose = (1.0, 1.0, 0.0)
+    nobody = motion_entries(pose, np.zeros((0, 2)), np.zeros((0, 2)), 3.5, 1.0)
+    assert nobody.tolist() == [1.0] * MOTION_ENTRIES
+    # Someone standing 1.2 m ahead: straight on comes to 1.2 - 0.66 m (centres).
+    e = motion_entries(pose, [[2.2, 1.0]], [[0.0, 0.0]], 3.5, 1.0)
+    assert e[STRAIGHT] == pytest.approx(1.2 - 0.66 - MOTION_RADIUS_M, abs=1e-9)
+    assert e[STAND] == pytest.approx(1.2 - MOTION_RADIUS_M, abs=1e-9)
+    away = MOTIONS.index((1.6, 2.0, 0.22, 0.0))  # turn 3.2 rad, then drive back
+    assert e[away] == e[STAND] > e[STRAIGHT]  # nothing is clearer than where the robot is
+    # Beyond the people range, nobody is seen; entries are normalised and clipped.
+    assert motion_entries(pose, [[5.0, 1.0]], [[0.0, 0.0]], 3.5, 1.0).min() == 1.0
+    assert motion_entries(pose, [[2.2, 1.0]], [[0.0, 0.0]], 3.5, 0.5)[STAND] == 1.0
+    # A walker coming at 0.8 m/s from 3 m ahead: driving on meets them, standing lets them
+    # come to 0.6 m (centres), turning back (3.2 rad) keeps about 0.9 m.
+    e = motion_entries(pose, [[4.0, 1.0]], [[-0.8, 0.0]], 3.5, 1.0)
+    assert e[STRAIGHT] == 0.0
+    assert e[STAND] == pytest.approx(0.6 - MOTION_RADIUS_M, abs=1e-9)
+    back = (1.0 + 0.308 * math.cos(3.2) - 1.6, 0.308 * math.sin(3.2))
+    assert e[away] == pytest.approx(math.hypot(*back) - MOTION_RADIUS_M, abs=1e-9)
+
+
+def test_a_motion_into_a_plant_is_no_way_out():
+    def wall_ahead(x, y):  # a row of plants 0.3 m in front of the robot at x = 1
+        return np.where(np.asarray(x) > 1.2, 0.0, 1.0)
+
+    e = motion_entries((1.0, 1.0, 0.0), [[1.0, 3.0]], [[0.0, 0.0]], 3.5, 1.0, None, wall_ahead)
+    assert e[STRAIGHT] == 0.0
+    assert e[STAND] > 0.0
+    back = MOTIONS.index((1.6, 2.0, 0.22, 0.0))
+    assert e[back] > 0.0
+
+
+def test_the_walkway_prediction_counts_where_it_is_closer():
+    # A walker at (3, 1) heading north whose walkway turns west at (3, 2): the straight line
+    # passes the robot (at (1, 2) facing east) far off; the walkway brings the walker to it.
+    def along(p, v, t):
+        s = np.hypot(*v) * np.asarray(t)
+        up = np.minimum(s, 1.0)
+        return np.stack([p[0] - np.maximum(s - 1.0, 0.0), p[1] + up], axis=1)
+
+    pose = (1.0, 2.0, 0.0)
+    straight = motion_entries(pose, [[3.0, 1.0]], [[0.0, 1.0]], 3.5, 1.0)
+    both = motion_entries(pose, [[3.0, 1.0]], [[0.0, 1.0]], 3.5, 1.0, along)
+    assert (both <= straight).all() and both[STAND] < straight[STAND]
+
+
+def test_best_motion_takes_the_clearest_then_the_one_towards_the_subgoal():
+    e = np.full(MOTION_ENTRIES, 0.9)
+    k, c = best_motion(e, (1.0, 0.0), 0.5)
+    assert k == STRAIGHT and c == pytest.approx(0.9)
+    k, _ = best_motion(e, (0.0, 1.0), 0.5)  # sub-goal to the left: a motion that turns left
+    assert ROBOT_FRAME_PATHS[k, -1, 1] > 0.3
+    e[:] = 0.1
+    e[STAND] = 0.3  # all others run into someone: stand, whatever the sub-goal
+    assert best_motion(e, (1.0, 0.0), 0.5) == (STAND, pytest.approx(0.3))
+
+
+def test_layout_six_adds_the_motion_entries_after_the_conflict_entries():
+    assert LAY6.version == 6 and LAY6.motions
+    assert LAY6.size == LAY5.size + MOTION_ENTRIES and LAY6.motion_offset == LAY5.size
+    assert LAY6.with_motions(False) == LAY5
+    assert LAY6.with_people(2).version == 6 and LAY6.with_people(2).size == LAY6.size + 10
+    check_layout({"observation": LAY6.to_dict()}, runtime_layout(LAY6))
+    with pytest.raises(ModelError, match="motions needs the conflict entries"):
+        runtime_layout(DEFAULT_LAYOUT.with_motions())
+    with pytest.raises(ModelError, match="motions must be true or false"):
+        runtime_layout(ObservationLayout(**{**LAY6.to_dict(), "motions": "yes"}))
+    with pytest.raises(
+        ModelError, match="mismatch: version is 6 in the card, the runtime produces 5"
+    ):
+        check_layout({"observation": LAY6.to_dict()}, LAY5)
+    obs = build_observation(LAY6, np.ones(40), 1.0, 0.0, conflict=(0.5, 0.5))
+    assert (
+        obs.shape == (LAY6.size,) and obs[LAY6.motion_offset :].tolist() == [1.0] * MOTION_ENTRIES
+    )
+    with pytest.raises(ValueError, match=f"expected {MOTION_ENTRIES} motion entries"):
+        build_observation(LAY6, np.ones(40), 1.0, 0.0, motions=np.ones(3))
+    assert student_layout(DEFAULT_LAYOUT, motions=True) == LAY6
+
+
+def _obs6(drive_m: float, motions_m: np.ndarray, goal=(1.0, 0.0)) -> np.ndarray:
+    o = np.zeros(LAY6.size, np.float32)
+    o[40], o[41] = goal[0] / 3.5, goal[1] / math.pi
+    o[LAY6.conflict_offset : LAY6.conflict_offset + 2] = (drive_m, 0.5)
+    o[LAY6.motion_offset :] = motions_m
+    return o
+
+
+def test_the_motion_teacher_keeps_the_policy_unless_the_path_is_not_clear_and_a_motion_is():
+    go = np.array([0.8, -0.2], np.float32)
+    e = np.full(MOTION_ENTRIES, 0.05, np.float32)
+    turn = MOTIONS.index((0.8, 2.0, 0.22, 0.0))
+    e[turn] = 0.6
+    a, over = teacher_action(_obs6(0.5, e), go, LAY6, 0.3)  # the path is clear
+    assert not over and a.tolist() == go.tolist()
+    a, over = teacher_action(_obs6(0.1, e), go, LAY6, 0.3)  # not clear: turn away, in place
+    assert over and a.tolist() == [-1.0, 1.0]
+    e[turn] = 0.08
+    a, over = teacher_action(_obs6(0.1, e), go, LAY6, 0.3)  # nothing clearer than the path
+    assert not over and a.tolist() == go.tolist()
+
+
+def test_the_simulator_fills_the_motion_entries_without_changing_the_rest():
+    from sim.env import FarmNavEnv
+
+    demo = "deploy/fields/demo_field.yaml"
+    a = FarmNavEnv(mode="dynamic", field=demo, layout=LAY5)
+    b = FarmNavEnv(mode="dynamic", field=demo, layout=LAY6)
+    oa, _ = a.reset(seed=3)
+    ob, _ = b.reset(seed=3)
+    assert b.observation_space.shape == (LAY6.size,)
+    low = []
+    for _ in range(150):
+        np.testing.assert_array_equal(oa, ob[: LAY5.size])
+        assert b.observation_space.contains(ob)
+        low.append(float(ob[LAY6.motion_offset :].min()))
+        act = np.array([0.6, 0.1], np.float32)
+        oa, _, ta, ra, _ = a.step(act)
+        ob, _, tb, rb, _ = b.step(act)
+        if ta or ra or tb or rb:
+            break
+    a.close()
+    b.close()
+    assert min(low) < 1.0  # a person or a plant came near some motion
+
+
+class _Recorder:
+    """The heading heuristic on a v6 observation; records the motion entries and what
+    :func:`motion_entries` gives on the runtime's own tracks, pose and grid at that moment."""
+
+    def __init__(self) -> None:
+        self.layout = LAY6
+        self.rt = None
+        self.pairs: list[tuple[np.ndarray, np.ndarray]] = []
+        self._drive = HeadingPolicy(LAY6)
+
+    def __call__(self, obs):
+        from ugv_stack.safety.walkways import Walkways
+
+        rt = self.rt
+        pose, pos, vel = runtime_view(rt)
+        want = motion_entries(
+            (pose.x, pose.y, pose.yaw),
+            pos,
+            vel,
+            LAY6.people_range_m,
+            LAY6.conflict_norm_m,
+            Walkways(rt.field.people).follow,
+            rt.grid.clearance_at,
+        )
+        self.pairs.append((np.array(obs[LAY6.motion_offset :]), want.astype(np.float32)))
+        return self._drive(obs)
+
+
+def test_runtime_fills_the_motion_entries_from_its_tracks_pose_and_grid():
+    """The SIL robot drives east across a person's route (x = 4 m, 0.6 m/s north-south)."""
+    pol = _Recorder()
+    drive_across_the_walker(pol)
+    got = np.array([p[0] for p in pol.pairs])
+    want = np.array([p[1] for p in pol.pairs])
+    assert len(got) > 50
+    np.testing.assert_allclose(got, want, atol=1e-6)
+    assert got.min() < 1.0  # the person was tracked and came near some motion

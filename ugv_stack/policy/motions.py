@@ -1,0 +1,141 @@
+"""Motion entries (observation layout version 6): how close each of a fixed set of short
+motions would come to people and to plants.
+
+The conflict entries (version 4-5) answer "is it safe to drive the path on, or to stand?". The
+raw policy's person contacts left after a stop rule (BENCHMARKS.md, twenty-second session)
+happen inside walkways, where standing is not safe either: the way out is a different motion,
+turning away, curving off or pushing through faster. These entries give the policy the same
+question for a fixed set of motions in the robot frame (:data:`MOTIONS`): the smallest predicted
+clearance [m] between the robot and any person over ``MOTION_HORIZON_S``, each person walking on
+in a straight line and, where ``along`` is given, along the map's walkway round its corners (the
+closer prediction counts). A motion whose first ``MOTION_STATIC_S`` comes closer than
+``MOTION_STATIC_CLEAR_M`` to a plant, stone or the fence (the planning grid's clearance) gets 0:
+it is not a way out.
+
+:func:`best_motion` is the rule the distilled teacher applies on these entries
+(``ugv_stack.policy.distill``); both are pure numpy, onboard-safe, units m, s, rad, field frame
+(REP-103) unless said otherwise.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+
+import numpy as np
+
+# (turn_s, turn_w, v, w): turn in place at turn_w [rad/s] for turn_s [s], then drive the arc
+# (v [m/s], w [rad/s]) for the rest of the horizon.
+# 21 arcs, standing, 8 turns in place then straight on (30 in all).
+MOTIONS: tuple[tuple[float, float, float, float], ...] = (
+    *((0.0, 0.0, v, w) for v in (0.22, 0.15, 0.08) for w in (-2.0, -1.0, -0.4, 0.0, 0.4, 1.0, 2.0)),
+    (0.0, 0.0, 0.0, 0.0),  # stand
+    *((s, w, 0.22, 0.0) for w in (-2.0, 2.0) for s in (0.4, 0.8, 1.2, 1.6)),
+)
+MOTION_ENTRIES = len(MOTIONS)
+MOTION_DT_S = 0.2  # prediction time step [s]
+MOTION_HORIZON_S = 3.0  # prediction horizon [s]
+MOTION_STATIC_S = 1.5  # the part of each motion checked against plants and stones [s]
+MOTION_STATIC_CLEAR_M = 0.16  # robot centre to plant / stone surface, as the sub-goal's [m]
+MOTION_RADIUS_M = 0.355  # person (0.25 m) + robot footprint (0.105 m) [m]
+
+
+def _robot_frame_paths(horizon_s: float = MOTION_HORIZON_S, dt: float = MOTION_DT_S) -> np.ndarray:
+    """(K, T, 3) poses (x, y, yaw) in the robot frame of each motion at t = 0, dt, ..."""
+    t = dt * np.arange(int(round(horizon_s / dt)) + 1)
+    out = np.zeros((len(MOTIONS), len(t), 3))
+    for k, (ts, tw, v, w) in enumerate(MOTIONS):
+        yaw0 = tw * np.minimum(t, ts)  # heading after the turn in place
+        tau = np.maximum(t - ts, 0.0)  # time on the arc
+        yaw = yaw0 + w * tau
+        if abs(w) < 1e-9:
+            x, y = v * tau * np.cos(yaw0), v * tau * np.sin(yaw0)
+        else:
+            x = v / w * (np.sin(yaw) - np.sin(yaw0))
+            y = -v / w * (np.cos(yaw) - np.cos(yaw0))
+        out[k] = np.stack([x, y, yaw], axis=1)
+    return out
+
+
+ROBOT_FRAME_PATHS = _robot_frame_paths()
+FIRST_COMMANDS = np.array(
+    [(0.0, tw) if ts > 0 else (v, w) for ts, tw, v, w in MOTIONS], dtype=np.float64
+)  # (K, 2): the (v [m/s], w [rad/s]) each motion starts with
+
+
+def motion_paths(pose: tuple[float, float, float]) -> np.ndarray:
+    """(K, T, 2) positions [m], field frame, of every motion from ``pose`` (x, y, yaw)."""
+    x0, y0, th = (float(p) for p in pose)
+    c, s = math.cos(th), math.sin(th)
+    rx, ry = ROBOT_FRAME_PATHS[..., 0], ROBOT_FRAME_PATHS[..., 1]
+    return np.stack([x0 + c * rx - s * ry, y0 + s * rx + c * ry], axis=-1)
+
+
+def predicted_people(
+    positions: np.ndarray,
+    velocities: np.ndarray,
+    times: np.ndarray,
+    along: Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray | None] | None = None,
+) -> np.ndarray:
+    """(P, T, 2) predicted positions [m] of people at ``positions`` [m] walking ``velocities``
+    [m/s] at ``times`` [s]: each in a straight line, plus, where ``along`` gives one, along its
+    walkway (so P >= n)."""
+    pos = np.asarray(positions, dtype=np.float64).reshape(-1, 2)
+    vel = np.asarray(velocities, dtype=np.float64).reshape(-1, 2)
+    t = np.asarray(times, dtype=np.float64).reshape(-1)
+    preds = [pos[:, None, :] + t[None, :, None] * vel[:, None, :]]
+    if along is not None:
+        alt = [along(pos[i], vel[i], t) for i in range(len(pos))]
+        alt = [np.asarray(q, np.float64).reshape(1, len(t), 2) for q in alt if q is not None]
+        preds.extend(alt)
+    return np.concatenate(preds, axis=0)
+
+
+def motion_entries(
+    pose: tuple[float, float, float],
+    positions: np.ndarray,
+    velocities: np.ndarray,
+    people_range_m: float,
+    norm_m: float,
+    along: Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray | None] | None = None,
+    clearance_at: Callable[[np.ndarray, np.ndarray], np.ndarray] | None = None,
+) -> np.ndarray:
+    """(K,) entries in [0, 1]: per motion of :data:`MOTIONS` from ``pose`` (x [m], y [m], yaw
+    [rad]), the smallest predicted clearance [m] to the people at ``positions`` [m] walking
+    ``velocities`` [m/s] (those within ``people_range_m`` of the robot), centre distance less
+    ``MOTION_RADIUS_M``, / ``norm_m``, clipped; 1 with nobody seen. ``clearance_at(x, y)`` ->
+    static clearance [m] (arrays): a motion that comes closer than ``MOTION_STATIC_CLEAR_M``
+    within ``MOTION_STATIC_S`` gets 0."""
+    paths = motion_paths(pose)  # (K, T, 2)
+    out = np.ones(MOTION_ENTRIES)
+    pos = np.asarray(positions, dtype=np.float64).reshape(-1, 2)
+    vel = np.asarray(velocities, dtype=np.float64).reshape(-1, 2)
+    d0 = np.hypot(pos[:, 0] - float(pose[0]), pos[:, 1] - float(pose[1]))
+    ok = np.isfinite(d0) & np.isfinite(vel).all(axis=1) & (d0 <= people_range_m)
+    if ok.any():
+        t = MOTION_DT_S * np.arange(paths.shape[1])
+        q = predicted_people(pos[ok], vel[ok], t, along)  # (P, T, 2)
+        dx = paths[:, None, :, 0] - q[None, :, :, 0]  # (K, P, T)
+        dy = paths[:, None, :, 1] - q[None, :, :, 1]
+        c = np.hypot(dx, dy).min(axis=(1, 2)) - MOTION_RADIUS_M
+        out = np.minimum(np.maximum(c / norm_m, 0.0), 1.0)
+    if clearance_at is not None:
+        n = int(round(MOTION_STATIC_S / MOTION_DT_S)) + 1
+        sc = np.asarray(clearance_at(paths[:, :n, 0], paths[:, :n, 1]), np.float64)
+        out = np.where(sc.reshape(MOTION_ENTRIES, n).min(axis=1) < MOTION_STATIC_CLEAR_M, 0.0, out)
+    return out
+
+
+def best_motion(
+    entries_m: np.ndarray, subgoal_rf: tuple[float, float], cap_m: float
+) -> tuple[int, float]:
+    """The motion to take when the path ahead is not clear: the index of the largest clearance
+    ``entries_m`` [m] (capped at ``cap_m``: beyond it they are all clear), ties broken by the
+    motion ending nearest the sub-goal ``subgoal_rf`` (x, y) [m], robot frame; and its
+    clearance [m]."""
+    e = np.minimum(np.asarray(entries_m, np.float64), cap_m)
+    end = ROBOT_FRAME_PATHS[:, -1, :2]
+    miss = np.hypot(end[:, 0] - subgoal_rf[0], end[:, 1] - subgoal_rf[1])
+    score = e * 100.0 - miss  # clearance first: 1 cm of it outweighs 1 m of progress
+    k = int(np.argmax(score))
+    return k, float(entries_m[k])
