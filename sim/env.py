@@ -440,7 +440,7 @@ class FarmNavEnv(gym.Env):
                 lay.people_range_m,
                 lay.conflict_norm_m,
                 wk.follow if wk is not None else None,
-                self._grid(self.field).clearance_at,
+                self.field.clearance_at,
             )
         self._sensor_hist.append((sectors, dist, ang, people, ww, cf, mo))
         s_obs, d_obs, a_obs, p_obs, w_obs, c_obs, m_obs = self._sensor_hist[0]  # latency: oldest

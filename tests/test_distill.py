@@ -68,6 +68,25 @@ def test_the_student_starts_as_the_shipped_policy_whatever_the_new_entries_say()
     want = np.column_stack([2 * vw[:, 0] / 0.22 - 1, vw[:, 1] / 2.0])
     np.testing.assert_allclose(a, want, atol=1e-5)
     assert not init_from_teacher(Actor(LAY.size, 2, (64, 64)), str(TEACHER_MODEL), 44)
+    assert not init_from_teacher(Actor(LAY.size, 2, (128, 128, 128)), str(TEACHER_MODEL), 44)
+
+
+def test_a_wider_student_also_starts_as_the_teacher_and_its_new_units_can_learn():
+    lay6 = student_layout(DEFAULT_LAYOUT, motions=True)
+    torch.manual_seed(0)
+    actor = Actor(lay6.size, 2, (256, 192))
+    assert init_from_teacher(actor, str(TEACHER_MODEL), DEFAULT_LAYOUT.size)
+    x = np.random.default_rng(1).uniform(0, 1, (200, lay6.size)).astype(np.float32)
+    with torch.no_grad():
+        a = actor(torch.from_numpy(x)).numpy()
+    vw = OnnxPolicy(TEACHER_MODEL).batch(x[:, : DEFAULT_LAYOUT.size])
+    np.testing.assert_allclose(
+        a, np.column_stack([2 * vw[:, 0] / 0.22 - 1, vw[:, 1] / 2.0]), atol=1e-5
+    )
+    first = actor.net[0].weight.detach()
+    assert first[128:].abs().sum() > 0  # the new units have inputs, not a dead copy
+    actor(torch.from_numpy(x)).sum().backward()
+    assert actor.net[4].weight.grad[:, 192 - 64 :].abs().sum() > 0  # and a gradient out
 
 
 def test_fit_learns_the_stop_rule_on_constructed_observations():
@@ -123,9 +142,28 @@ def test_a_small_distillation_exports_and_loads_in_the_runtime(tmp_path, capsys,
     assert 0.0 <= v <= 0.22 and -2.0 <= w <= 2.0
 
 
+def test_a_small_motion_distillation_exports_layout_six_for_the_runtime(tmp_path, capsys):
+    out = tmp_path / "run"
+    args = ["distill", "--motions", "--hidden", "160,160", "--out", str(out)]
+    args += ["--field", "deploy/fields/demo_field.yaml", "--episodes", "2", "--rounds", "1"]
+    args += ["--epochs", "1", "--workers", "1", "--json"]
+    assert main(args) == 0
+    res = json.loads(capsys.readouterr().out)
+    assert res["layout_version"] == 6 and res["warm_start"] is True
+    onnx = tmp_path / "student.onnx"
+    assert main(["export", str(out / "student.pt"), "--out", str(onnx)]) == 0
+    card = read_card(onnx)
+    assert card["observation"]["version"] == 6 and card["observation"]["motions"] is True
+    assert card["training"]["hyperparameters"]["hidden"] == [160, 160]
+    lay6 = student_layout(DEFAULT_LAYOUT, motions=True)
+    v, w = OnnxPolicy(onnx)(np.zeros(lay6.size, np.float32))
+    assert 0.0 <= v <= 0.22 and -2.0 <= w <= 2.0
+
+
 @pytest.mark.parametrize(
     "extra, needle",
     [
+        (["--cap-m", "0"], "--cap-m: must be a finite number > 0"),
         (["--episodes", "0"], "--episodes: must be >= 1"),
         (["--rounds", "-1"], "--rounds: must be >= 0"),
         (["--gate-m", "nan"], "--gate-m: must be a finite number > 0"),
@@ -153,3 +191,16 @@ def test_the_shipped_student_names_its_teacher_and_runs_in_the_runtime():
     assert pol.layout == LAY
     v, w = pol(np.zeros(LAY.size, np.float32))
     assert 0.0 <= v <= 0.22 and -2.0 <= w <= 2.0
+
+
+@pytest.mark.parametrize(
+    "value, needle",
+    [("abc", "expected comma-separated integers like 256,256"), ("0,5", "must be widths 1..4096")],
+)
+def test_distill_rejects_bad_widths_before_any_work(tmp_path, capsys, value, needle):
+    with pytest.raises(SystemExit) as e:
+        main(["distill", "--out", str(tmp_path / "x"), "--hidden", value])
+    assert e.value.code == 2
+    err = capsys.readouterr().err
+    assert f"argument --hidden: {needle}, got '{value}'" in err and "Traceback" not in err
+    assert not (tmp_path / "x").exists()

@@ -200,7 +200,7 @@ class _Recorder:
             LAY6.people_range_m,
             LAY6.conflict_norm_m,
             Walkways(rt.field.people).follow,
-            rt.grid.clearance_at,
+            rt.field.clearance_at,
         )
         self.pairs.append((np.array(obs[LAY6.motion_offset :]), want.astype(np.float32)))
         return self._drive(obs)

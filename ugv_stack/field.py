@@ -162,6 +162,27 @@ class FieldMap:
         d = np.hypot(c[:, 0] - x, c[:, 1] - y) - r
         return float(min(d.min(), d_fence))
 
+    def clearance_at(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+        """:meth:`clearance` [m] at many points (arrays of x, y [m], one shape), exact; only the
+        obstacles that can be nearest to some point are compared with every point."""
+        x = np.asarray(x, dtype=np.float64)
+        y = np.asarray(y, dtype=np.float64)
+        out = np.minimum(np.minimum(x, y), np.minimum(self.width - x, self.height - y))
+        c, r = self.static_circles()
+        if not len(c) or not x.size:
+            return out
+        # Circles that could be the nearest for some point: within the bounding box's half
+        # diagonal hd of the distance that the box's centre has to its nearest surface.
+        cx, cy = 0.5 * (x.min() + x.max()), 0.5 * (y.min() + y.max())
+        hd = 0.5 * math.hypot(x.max() - x.min(), y.max() - y.min())
+        dc = np.hypot(c[:, 0] - cx, c[:, 1] - cy) - r
+        near = dc - hd <= min(float(dc.min()) + hd, float(out.max()))
+        if near.any():
+            c, r = c[near], r[near]
+            d = np.hypot(x[..., None] - c[:, 0], y[..., None] - c[:, 1]) - r
+            out = np.minimum(out, d.min(axis=-1))
+        return out
+
     def plant_clearance(self, x: float, y: float) -> float:
         """Distance [m] from (x, y) to the nearest plant surface (inf without plants)."""
         if len(self.plants) == 0:

@@ -46,10 +46,6 @@ class Grid:
         j = np.minimum(np.maximum((np.asarray(y) / self.resolution).astype(np.intp), 0), ny - 1)
         return i, j
 
-    def clearance_at(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
-        """Clearance [m] to the nearest surface at points (x, y) [m] (arrays): their cells'."""
-        return self.clearance[self.cells(x, y)]
-
     def center(self, i: int, j: int) -> tuple[float, float]:
         return ((i + 0.5) * self.resolution, (j + 0.5) * self.resolution)
 

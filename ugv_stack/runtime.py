@@ -629,7 +629,7 @@ class Runtime:
                         lay.people_range_m,
                         lay.conflict_norm_m,
                         self._walkways.follow if lay.conflict_walkways and self._walkways else None,
-                        self.grid.clearance_at,
+                        self.field.clearance_at,
                     )
             if lay.walkway:
                 ww = walkway_entries(lay, g.path, g.progress, (pose.x, pose.y), self._in_walkway)

@@ -112,3 +112,16 @@ def add_scan_range_arg(p: argparse.ArgumentParser) -> None:
         help="how far the runtime uses the LiDAR's returns [m] (default 3.5, an LDS-01's "
         "range; 8 for an LDS-02); a model that sees people farther needs at least its range",
     )
+
+
+def hidden_sizes(text: str) -> tuple[int, ...]:
+    """Comma-separated layer widths, each 1..4096: ``256,256``."""
+    try:
+        sizes = tuple(int(x) for x in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"expected comma-separated integers like 256,256, got {text!r}"
+        ) from None
+    return _require(
+        sizes, bool(sizes) and all(1 <= n <= 4096 for n in sizes), "widths 1..4096", text
+    )

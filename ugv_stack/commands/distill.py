@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 
-from ugv_stack.commands.argtypes import nonneg_int
+from ugv_stack.commands.argtypes import hidden_sizes, nonneg_int
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -37,6 +37,12 @@ def register(sub: argparse._SubParsersAction) -> None:
         default=0.5,
         help="with --motions: clearance [m] beyond which motions count as equally clear",
     )
+    p.add_argument(
+        "--hidden",
+        type=hidden_sizes,
+        default=(128, 128),
+        help="the student's hidden layer widths, e.g. 256,256 (at least the teacher's)",
+    )
     p.add_argument("--episodes", type=int, default=300, help="episodes per round")
     p.add_argument("--rounds", type=int, default=4, help="rounds with the student driving")
     p.add_argument("--epochs", type=int, default=20, help="passes over the data per round")
@@ -63,6 +69,7 @@ def _run(a: argparse.Namespace) -> int:
         episodes=a.episodes,
         rounds=a.rounds,
         epochs=a.epochs,
+        hidden=a.hidden,
         seed=a.seed,
         workers=a.workers,
         field=a.field,

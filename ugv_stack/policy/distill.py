@@ -134,8 +134,13 @@ def teacher_action(
 
 
 def init_from_teacher(actor: Actor, teacher_onnx: str, n_teacher: int) -> bool:
-    """Copy the teacher's ONNX weights into ``actor`` (zero weights on the new inputs) where the
-    architectures agree; False (and ``actor`` untouched) where they do not."""
+    """Copy the teacher's ONNX weights into ``actor`` so that it computes the teacher's action
+    whatever the new inputs say; False (and ``actor`` untouched) where the layers do not match.
+
+    The student may be wider than the teacher (net2net): each weight matrix keeps the teacher's
+    block; the teacher's units get zero weights from the new inputs and new units, and the new
+    units keep their random weights in and get zero weights out of the last layer, so they
+    start silent and learn from there."""
     import onnx
     from onnx import numpy_helper
 
@@ -144,14 +149,24 @@ def init_from_teacher(actor: Actor, teacher_onnx: str, n_teacher: int) -> bool:
     new = {}
     for k, v in sd.items():
         w = init.get(f"actor.{k}")
-        if w is None:
+        if (
+            w is None
+            or w.ndim != v.ndim
+            or any(a > b for a, b in zip(w.shape, v.shape, strict=True))
+        ):
             return False
         w = torch.as_tensor(np.array(w), dtype=v.dtype)
-        if k == "net.0.weight" and w.shape == (v.shape[0], n_teacher):
-            w = torch.cat([w, torch.zeros(v.shape[0], v.shape[1] - n_teacher)], dim=1)
-        if w.shape != v.shape:
+        if k == "net.0.weight" and w.shape[1] != n_teacher:
             return False
-        new[k] = w
+        out = v.clone()
+        if w.ndim == 2:
+            out[: w.shape[0], w.shape[1] :] = 0.0  # the teacher's units ignore what is new
+            if w.shape[0] == v.shape[0]:  # the output layer: nothing new reaches the action
+                out[:, w.shape[1] :] = 0.0
+            out[: w.shape[0], : w.shape[1]] = w
+        else:
+            out[: w.shape[0]] = w
+        new[k] = out
     actor.load_state_dict(new)
     return True
 

@@ -9,7 +9,7 @@ question for a fixed set of motions in the robot frame (:data:`MOTIONS`): the sm
 clearance [m] between the robot and any person over ``MOTION_HORIZON_S``, each person walking on
 in a straight line and, where ``along`` is given, along the map's walkway round its corners (the
 closer prediction counts). A motion whose first ``MOTION_STATIC_S`` comes closer than
-``MOTION_STATIC_CLEAR_M`` to a plant, stone or the fence (the planning grid's clearance) gets 0:
+``MOTION_STATIC_CLEAR_M`` to a plant, stone or the fence (``FieldMap.clearance_at``) gets 0:
 it is not a way out.
 
 :func:`best_motion` is the rule the distilled teacher applies on these entries
@@ -36,7 +36,9 @@ MOTION_ENTRIES = len(MOTIONS)
 MOTION_DT_S = 0.2  # prediction time step [s]
 MOTION_HORIZON_S = 3.0  # prediction horizon [s]
 MOTION_STATIC_S = 1.5  # the part of each motion checked against plants and stones [s]
-MOTION_STATIC_CLEAR_M = 0.16  # robot centre to plant / stone surface, as the sub-goal's [m]
+MOTION_STATIC_CLEAR_M = (
+    0.16  # robot centre to plant / stone surface: bounding circle 0.125 m + 3.5 cm
+)
 MOTION_RADIUS_M = 0.355  # person (0.25 m) + robot footprint (0.105 m) [m]
 
 
