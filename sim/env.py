@@ -313,7 +313,7 @@ class FarmNavEnv(gym.Env):
             tr, pose = self._tracker, self.world.true_pose()
             seen = self._people_seen(self._gate_rng)
             v, w_cmd, gate_stopped = self._gate(
-                v, w_cmd, tr.path, tr.carrot_index, (pose.x, pose.y), *seen
+                v, w_cmd, tr.path, tr.carrot_index, (pose.x, pose.y), *seen, pose.yaw, self._subgoal
             )
             a = twist_to_action(v, w_cmd, self.layout).astype(np.float64)
         shield_scale = 1.0
@@ -414,6 +414,7 @@ class FarmNavEnv(gym.Env):
             pose.x, pose.y, task.goal, self._grid(self.field), self.subgoal_clearance_m
         )
         dist, ang = goal_in_robot_frame(pose, sub)
+        self._subgoal = sub
         if self._sectors is None:
             self._sectors = self.sectors(self._scan)
         sectors = self._sectors

@@ -13,8 +13,11 @@ Everything else is the policy's.
 It measures a ceiling for a reactive policy on those inputs, which a learned policy with the
 conflict entries could at best match: it sees people to ``range_m`` (3.5 m: the LDS-01's range;
 the field's size: everyone), predicts them ``horizon_s`` ahead, in a straight line or also along
-the map's walkways round their corners (``walkways``, as the supervisor does). The robot's safety
-on the robot is the supervisor's job (``ugv_stack.safety``), not this.
+the map's walkways round their corners (``walkways``, as the supervisor does). With ``motions`` it
+does what ``distill --motions`` teaches: where driving the path on is not clear, it takes the
+first command of the clearest of the motion set (``ugv_stack.policy.motions``; standing is one of
+them), inside walkways too, if that is clearer than the path. The robot's safety on the robot is
+the supervisor's job (``ugv_stack.safety``), not this.
 """
 
 from __future__ import annotations
@@ -26,6 +29,7 @@ from dataclasses import asdict, dataclass, replace
 import numpy as np
 
 from ugv_stack.field import FieldMap
+from ugv_stack.policy.motions import FIRST_COMMANDS, best_motion, motion_entries
 from ugv_stack.policy.observation import DEFAULT_LAYOUT, conflict_entries, conflict_says_stop
 from ugv_stack.safety.walkways import Walkways
 
@@ -43,15 +47,19 @@ class GateConfig:
     horizon_s: float = 4.0
     walkways: bool = False
     outside_only: bool = False
+    motions: bool = False
+    cap_m: float = 0.5
 
     def __post_init__(self) -> None:
-        for name, lo in (("clear_m", 0.0), ("range_m", 0.0), ("horizon_s", 0.0)):
+        for name, lo in (("clear_m", 0.0), ("range_m", 0.0), ("horizon_s", 0.0), ("cap_m", 0.0)):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
                 raise ValueError(f"gate {name}: expected a finite number, got {v!r}")
             if v <= lo:
                 raise ValueError(f"gate {name}: must be > {lo:g}, got {v!r}")
-        for name in ("walkways", "outside_only"):
+        if self.motions and self.outside_only:
+            raise ValueError("gate motions: not with outside_only (motions act inside walkways)")
+        for name in ("walkways", "outside_only", "motions"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(
                     f"gate {name}: expected true or false, got {getattr(self, name)!r}"
@@ -93,6 +101,7 @@ class ConflictGate:
             conflict_norm_m=GATE_NORM_M,
         )
         self.walkways = Walkways(field.people) if config.walkways and field.people else None
+        self.field = field
 
     def clearances(
         self,
@@ -117,8 +126,27 @@ class ConflictGate:
         xy: tuple[float, float],
         positions: np.ndarray,
         velocities: np.ndarray,
+        yaw: float = 0.0,
+        subgoal: tuple[float, float] | None = None,
     ) -> tuple[float, float, bool]:
+        """(v [m/s], w [rad/s], overridden) for the policy's (v, w) at ``xy`` [m] heading
+        ``yaw`` [rad] (field frame); ``subgoal`` [m] (field frame) ranks equally clear motions."""
         if self.config.outside_only and self.in_walkway(float(xy[0]), float(xy[1])):
             return v, w, False
         drive, stand = self.clearances(path, index, xy, positions, velocities)
-        return gate_command(v, w, drive, stand, self.config.clear_m)
+        if not self.config.motions:
+            return gate_command(v, w, drive, stand, self.config.clear_m)
+        if drive >= self.config.clear_m:
+            return v, w, False
+        along = self.walkways.follow if self.walkways is not None else None
+        pose = (float(xy[0]), float(xy[1]), float(yaw))
+        e = motion_entries(
+            pose, positions, velocities, self.config.range_m, 1.0, along, self.field.clearance_at
+        )
+        sub = (pose[0], pose[1]) if subgoal is None else subgoal
+        dx, dy = sub[0] - pose[0], sub[1] - pose[1]
+        c, s = math.cos(yaw), math.sin(yaw)
+        k, clear = best_motion(e, (c * dx + s * dy, -s * dx + c * dy), self.config.cap_m)
+        if clear <= drive:
+            return v, w, False
+        return float(FIRST_COMMANDS[k, 0]), float(FIRST_COMMANDS[k, 1]), True

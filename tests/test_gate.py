@@ -53,9 +53,34 @@ def test_gate_command_stops_only_when_driving_is_the_danger():
         ConflictGate(cfg, load_field(DEMO_FIELD))
 
 
+def test_the_motion_gate_turns_away_where_standing_is_no_way_out():
+    """A walker coming head-on along the robot's path at 0.8 m/s: stopping does not help,
+    turning away does, so the motion gate turns in place (a motion rule, not a stop)."""
+    from ugv_stack.field import field_from_dict
+
+    open_field = field_from_dict({"name": "open", "size": [12.0, 6.0]})
+    path = np.column_stack([np.arange(3.1, 9.01, 0.1), np.full(60, 3.0)])
+    head_on = ([[6.0, 3.0]], [[-0.8, 0.0]])
+    gate = ConflictGate(GateConfig(clear_m=0.3, motions=True), open_field)
+    drive, stand = gate.clearances(path, 0, (3.0, 3.0), *head_on)
+    assert drive == 0.0 and stand < 0.3
+    v, w, over = gate(0.2, 0.0, path, 0, (3.0, 3.0), *head_on, 0.0, (4.0, 3.0))
+    assert over and v == 0.0 and abs(w) == 2.0
+    # Nobody near, or the path clear: the policy's command stands.
+    nobody = (np.zeros((0, 2)), np.zeros((0, 2)))
+    assert gate(0.2, 0.1, path, 0, (3.0, 3.0), *nobody, 0.0, (4.0, 3.0)) == (0.2, 0.1, False)
+    # The plain gate stops where the motion gate turns away.
+    plain = ConflictGate(GateConfig(clear_m=0.3), open_field)
+    assert plain(0.2, 0.0, path, 0, (3.0, 3.0), *head_on) == (0.0, 0.0, True)
+    with pytest.raises(ValueError, match="motions: not with outside_only"):
+        GateConfig(motions=True, outside_only=True)
+
+
 @pytest.mark.parametrize(
     "kw, needle",
     [
+        ({"cap_m": -1.0}, "gate cap_m: must be > 0"),
+        ({"motions": 1}, "gate motions: expected true or false"),
         ({"clear_m": 0.0}, "gate clear_m: must be > 0"),
         ({"range_m": float("nan")}, "gate range_m: expected a finite number"),
         ({"horizon_s": True}, "gate horizon_s: expected a finite number"),

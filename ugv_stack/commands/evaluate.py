@@ -41,6 +41,11 @@ def register(sub: argparse._SubParsersAction) -> None:
         "--gate-walkways", action="store_true", help="also predict people along the walkways"
     )
     g.add_argument("--gate-outside-only", action="store_true", help="never stop inside a walkway")
+    g.add_argument(
+        "--gate-motions",
+        action="store_true",
+        help="take the clearest of a set of motions instead of stopping (distill --motions' rule)",
+    )
     p.add_argument(
         "--write-card",
         action="store_true",
@@ -93,6 +98,7 @@ def _env_kwargs(a: argparse.Namespace) -> dict | None:
             for f, on in (
                 ("--gate-walkways", a.gate_walkways),
                 ("--gate-outside-only", a.gate_outside_only),
+                ("--gate-motions", a.gate_motions),
             )
             if on
         ]
@@ -106,7 +112,11 @@ def _env_kwargs(a: argparse.Namespace) -> dict | None:
     kw = {k: v for k, v in opts.items() if v is not None}
     try:
         gate = GateConfig(
-            clear_m=a.gate_m, walkways=a.gate_walkways, outside_only=a.gate_outside_only, **kw
+            clear_m=a.gate_m,
+            walkways=a.gate_walkways,
+            outside_only=a.gate_outside_only,
+            motions=a.gate_motions,
+            **kw,
         )
     except ValueError as e:
         raise UserError(f"--gate: {e}") from None
