@@ -29,7 +29,7 @@ from dataclasses import asdict, dataclass, replace
 import numpy as np
 
 from ugv_stack.field import FieldMap
-from ugv_stack.policy.motions import FIRST_COMMANDS, best_motion, motion_entries
+from ugv_stack.policy.motions import FIRST_COMMANDS, motion_entries, motion_rule
 from ugv_stack.policy.observation import DEFAULT_LAYOUT, conflict_entries, conflict_says_stop
 from ugv_stack.safety.walkways import Walkways
 
@@ -146,7 +146,8 @@ class ConflictGate:
         sub = (pose[0], pose[1]) if subgoal is None else subgoal
         dx, dy = sub[0] - pose[0], sub[1] - pose[1]
         c, s = math.cos(yaw), math.sin(yaw)
-        k, clear = best_motion(e, (c * dx + s * dy, -s * dx + c * dy), self.config.cap_m)
-        if clear <= drive:
+        sub_rf = (c * dx + s * dy, -s * dx + c * dy)
+        k = motion_rule(drive, e, sub_rf, self.config.clear_m, self.config.cap_m)
+        if k is None:
             return v, w, False
         return float(FIRST_COMMANDS[k, 0]), float(FIRST_COMMANDS[k, 1]), True

@@ -39,7 +39,7 @@ import torch
 
 from ugv_stack.errors import UserError
 from ugv_stack.policy.card import check_layout, runtime_layout
-from ugv_stack.policy.motions import FIRST_COMMANDS, MOTION_ENTRIES, best_motion
+from ugv_stack.policy.motions import FIRST_COMMANDS, MOTION_ENTRIES, motion_rule
 from ugv_stack.policy.nets import Actor
 from ugv_stack.policy.observation import ObservationLayout, conflict_says_stop, twist_to_action
 from ugv_stack.policy.splits import TRAIN_FIELD_SEEDS
@@ -118,13 +118,12 @@ def teacher_action(
     outside-walkway stop rule; layout 6: the clearest motion where the path is not clear."""
     drive, stand = obs[lay.conflict_offset : lay.conflict_offset + 2] * lay.conflict_norm_m
     if lay.motions:
-        if drive >= gate_m:
-            return policy_action.astype(np.float32), False
         e = obs[lay.motion_offset : lay.motion_offset + MOTION_ENTRIES] * lay.conflict_norm_m
         n = lay.n_sectors
         dist, ang = float(obs[n]) * lay.goal_dist_norm_m, float(obs[n + 1]) * math.pi
-        k, clear = best_motion(e, (dist * math.cos(ang), dist * math.sin(ang)), cap_m)
-        if clear <= drive:
+        sub = (dist * math.cos(ang), dist * math.sin(ang))
+        k = motion_rule(float(drive), e, sub, gate_m, cap_m)
+        if k is None:
             return policy_action.astype(np.float32), False
         return twist_to_action(*FIRST_COMMANDS[k], lay), True
     inside = obs[lay.walkway_offset] >= 0.5

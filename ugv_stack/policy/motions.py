@@ -12,8 +12,8 @@ closer prediction counts). A motion whose first ``MOTION_STATIC_S`` comes closer
 ``MOTION_STATIC_CLEAR_M`` to a plant, stone or the fence (``FieldMap.clearance_at``) gets 0:
 it is not a way out.
 
-:func:`best_motion` is the rule the distilled teacher applies on these entries
-(``ugv_stack.policy.distill``); both are pure numpy, onboard-safe, units m, s, rad, field frame
+:func:`motion_rule` is the rule the distilled teacher applies on these entries
+(``ugv_stack.policy.distill``) and ``eval --gate-motions`` in front of a policy; both are pure numpy, onboard-safe, units m, s, rad, field frame
 (REP-103) unless said otherwise.
 """
 
@@ -141,3 +141,20 @@ def best_motion(
     score = e * 100.0 - miss  # clearance first: 1 cm of it outweighs 1 m of progress
     k = int(np.argmax(score))
     return k, float(entries_m[k])
+
+
+def motion_rule(
+    drive_m: float,
+    entries_m: np.ndarray,
+    subgoal_rf: tuple[float, float],
+    clear_m: float,
+    cap_m: float,
+) -> int | None:
+    """The motion teacher's decision: None (keep the policy's command) while driving the path
+    on is predicted to keep ``clear_m`` [m] (``drive_m``), else the index of :func:`best_motion`
+    if it is clearer than the path, else None. Shared by ``distill --motions`` and
+    ``eval --gate-motions``."""
+    if drive_m >= clear_m:
+        return None
+    k, clear = best_motion(entries_m, subgoal_rf, cap_m)
+    return k if clear > drive_m else None
