@@ -164,6 +164,7 @@ def test_a_small_motion_distillation_exports_layout_six_for_the_runtime(tmp_path
     "extra, needle",
     [
         (["--cap-m", "0"], "--cap-m: must be a finite number > 0"),
+        (["--stop-weight", "inf"], "--stop-weight: must be a finite number > 0"),
         (["--episodes", "0"], "--episodes: must be >= 1"),
         (["--rounds", "-1"], "--rounds: must be >= 0"),
         (["--gate-m", "nan"], "--gate-m: must be a finite number > 0"),

@@ -43,6 +43,12 @@ def register(sub: argparse._SubParsersAction) -> None:
         default=(128, 128),
         help="the student's hidden layer widths, e.g. 256,256 (at least the teacher's)",
     )
+    p.add_argument(
+        "--stop-weight",
+        type=float,
+        default=5.0,
+        help="loss weight of the steps where the teacher overrides the policy",
+    )
     p.add_argument("--episodes", type=int, default=300, help="episodes per round")
     p.add_argument("--rounds", type=int, default=4, help="rounds with the student driving")
     p.add_argument("--epochs", type=int, default=20, help="passes over the data per round")
@@ -70,6 +76,7 @@ def _run(a: argparse.Namespace) -> int:
         rounds=a.rounds,
         epochs=a.epochs,
         hidden=a.hidden,
+        stop_weight=a.stop_weight,
         seed=a.seed,
         workers=a.workers,
         field=a.field,

@@ -17,7 +17,7 @@ not (its stops depend on timers and state the observation does not carry).
 
 With ``motions`` (layout version 6) the teacher does more than stop: where driving the path on
 is predicted to come within ``gate_m`` of someone, it takes the first command of the clearest of
-a fixed set of motions (:func:`ugv_stack.policy.motions.best_motion`; standing is one of them,
+a fixed set of motions (:func:`ugv_stack.policy.motions.motion_rule`; standing is one of them,
 turning away and curving off others), if that is clearer than the path, inside walkways too; the
 student also sees the motion entries the rule reads.
 
@@ -65,7 +65,7 @@ class DistillConfig:
     epochs: int = 20  # passes over all data collected so far, after each round
     lr: float = 3e-4  # Adam learning rate
     batch_size: int = 512
-    stop_weight: float = 5.0  # loss weight of the samples where the teacher stops (about 3 %)
+    stop_weight: float = 5.0  # loss weight of the samples where the teacher overrides (3-7 %)
     hidden: tuple[int, ...] = (128, 128)
     seed: int = 0
     workers: int = 2
@@ -83,7 +83,7 @@ class DistillConfig:
             )
         if self.rounds < 0:
             raise UserError(f"--rounds: must be >= 0, got {self.rounds}")
-        for name in ("gate_m", "cap_m"):
+        for name in ("gate_m", "cap_m", "stop_weight"):
             v = getattr(self, name)
             if not (v > 0 and np.isfinite(v)):
                 raise UserError(f"--{name.replace('_', '-')}: must be a finite number > 0, got {v}")
