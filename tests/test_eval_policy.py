@@ -224,6 +224,8 @@ def test_eval_cli_gate_reports_its_settings_and_where_people_were_met(model, cap
         "horizon_s": 4.0,
         "walkways": True,
         "outside_only": False,
+        "motions": False,
+        "cap_m": 0.5,
     }
     # Someone is always in sight and closer than 50 m: the gate holds the robot, except when
     # standing would be worse than driving on.
