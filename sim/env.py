@@ -427,20 +427,19 @@ class FarmNavEnv(gym.Env):
             ww = walkway_entries(
                 lay, tr.path, tr.carrot_index, (pose.x, pose.y), planner.in_walkway
             )
+        wk = self._walkways(self.field) if lay.conflict_walkways else None
+        along = wk.follow if wk is not None else None  # people also along walkways (v5, v6)
         if lay.conflict:
             tr = self._tracker
-            wk = self._walkways(self.field) if lay.conflict_walkways else None
-            along = wk.follow if wk is not None else None
             cf = conflict_entries(lay, tr.path, tr.carrot_index, (pose.x, pose.y), *seen, along)
         mo = None
         if lay.motions:
-            wk = self._walkways(self.field) if lay.conflict_walkways else None
             mo = motion_entries(
                 (pose.x, pose.y, pose.yaw),
                 *seen,
                 lay.people_range_m,
                 lay.conflict_norm_m,
-                wk.follow if wk is not None else None,
+                along,
                 self.field.clearance_at,
             )
         self._sensor_hist.append((sectors, dist, ang, people, ww, cf, mo))

@@ -136,7 +136,7 @@ class ConflictGate:
         drive, stand = self.clearances(path, index, xy, positions, velocities)
         if not self.config.motions:
             return gate_command(v, w, drive, stand, self.config.clear_m)
-        if drive >= self.config.clear_m:
+        if drive >= self.config.clear_m:  # motion_rule's first test, before the costly entries
             return v, w, False
         along = self.walkways.follow if self.walkways is not None else None
         pose = (float(xy[0]), float(xy[1]), float(yaw))

@@ -155,12 +155,7 @@ class FieldMap:
 
     def clearance(self, x: float, y: float) -> float:
         """Distance [m] from (x, y) to the nearest plant, stone or fence surface."""
-        c, r = self.static_circles()
-        d_fence = min(x, y, self.width - x, self.height - y)
-        if len(c) == 0:
-            return float(d_fence)
-        d = np.hypot(c[:, 0] - x, c[:, 1] - y) - r
-        return float(min(d.min(), d_fence))
+        return float(self.clearance_at(np.float64(x), np.float64(y)))
 
     def clearance_at(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
         """:meth:`clearance` [m] at many points (arrays of x, y [m], one shape), exact; only the

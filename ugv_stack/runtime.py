@@ -614,10 +614,8 @@ class Runtime:
                 vel = np.array([t.velocity for t in tracks]).reshape(-1, 2)
                 if lay.people_k:
                     people = people_slots(lay, pose, pos, vel)
+                along = self._walkways.follow if lay.conflict_walkways and self._walkways else None
                 if lay.conflict:
-                    along = (
-                        self._walkways.follow if lay.conflict_walkways and self._walkways else None
-                    )
                     cf = conflict_entries(
                         lay, g.path, g.progress, (pose.x, pose.y), pos, vel, along
                     )
@@ -628,7 +626,7 @@ class Runtime:
                         vel,
                         lay.people_range_m,
                         lay.conflict_norm_m,
-                        self._walkways.follow if lay.conflict_walkways and self._walkways else None,
+                        along,
                         self.field.clearance_at,
                     )
             if lay.walkway:

@@ -159,9 +159,8 @@ def init_from_teacher(actor: Actor, teacher_onnx: str, n_teacher: int) -> bool:
             return False
         out = v.clone()
         if w.ndim == 2:
-            out[: w.shape[0], w.shape[1] :] = 0.0  # the teacher's units ignore what is new
-            if w.shape[0] == v.shape[0]:  # the output layer: nothing new reaches the action
-                out[:, w.shape[1] :] = 0.0
+            # The teacher's units (all of the output layer's) ignore what is new.
+            out[: w.shape[0], w.shape[1] :] = 0.0
             out[: w.shape[0], : w.shape[1]] = w
         else:
             out[: w.shape[0]] = w
@@ -182,8 +181,8 @@ def _env(cfg: DistillConfig, lay: ObservationLayout):
 
 
 def _episodes(args) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[str]]:
-    """One worker's episodes: observations, the teacher's labels, whether each label is the
-    rule's stop, and the outcomes."""
+    """One worker's episodes: observations, the teacher's labels, whether each label overrides
+    the policy (the rule's stop or motion), and the outcomes."""
     cfg, lay, seeds, student_state = args
     from ugv_stack.policy.onnx_runner import OnnxPolicy
 
@@ -246,7 +245,7 @@ def fit(
     cfg: DistillConfig,
     seed: int,
 ) -> float:
-    """``cfg.epochs`` passes of MSE on the normalised action, the rule's stops (``stops``)
+    """``cfg.epochs`` passes of MSE on the normalised action, the rule's overrides (``stops``)
     weighing ``cfg.stop_weight``; the last pass's mean loss."""
     gen = torch.Generator().manual_seed(seed)
     opt = torch.optim.Adam(actor.parameters(), lr=cfg.lr)

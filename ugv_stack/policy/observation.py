@@ -69,7 +69,7 @@ from dataclasses import asdict, dataclass, replace
 import numpy as np
 
 from ugv_stack.messages import Pose2D
-from ugv_stack.policy.motions import MOTION_ENTRIES
+from ugv_stack.policy.motions import MOTION_ENTRIES, predicted_people
 
 V_MAX = 0.22  # [m/s] TurtleBot3 Burger
 W_MAX = 2.0  # [rad/s] policy limit (the robot allows 2.84)
@@ -289,19 +289,13 @@ def conflict_entries(
         return np.ones(CONFLICT_ENTRIES)
     pos, vel = pos[ok], vel[ok]
     t = CONFLICT_DT_S * np.arange(int(round(layout.conflict_horizon_s / CONFLICT_DT_S)) + 1)
-    px = pos[None, :, 0] + t[:, None] * vel[None, :, 0]  # (T, n)
-    py = pos[None, :, 1] + t[:, None] * vel[None, :, 1]
+    q = predicted_people(pos, vel, t, along)  # (P, T, 2): straight on, then along walkways
+    px, py = q[..., 0].T, q[..., 1].T  # (T, P)
     # The robot on its path: the polyline xy -> path[index:], at v_max from t = 0.
     pts = np.vstack([[x0, y0], np.asarray(path, np.float64).reshape(-1, 2)[max(int(index), 0) :]])
     s = np.concatenate([[0.0], np.cumsum(np.hypot(np.diff(pts[:, 0]), np.diff(pts[:, 1])))])
     st = np.minimum(layout.v_max * t, s[-1])
     rx, ry = np.interp(st, s, pts[:, 0]), np.interp(st, s, pts[:, 1])
-    if along is not None:  # the second prediction, where there is one, in extra columns
-        alt = [along(pos[i], vel[i], t) for i in range(len(pos))]
-        alt = [np.asarray(q, np.float64).reshape(len(t), 2) for q in alt if q is not None]
-        if alt:
-            px = np.hstack([px, np.stack([q[:, 0] for q in alt], axis=1)])
-            py = np.hstack([py, np.stack([q[:, 1] for q in alt], axis=1)])
     go = np.hypot(px - rx[:, None], py - ry[:, None]).min()
     stand = np.hypot(px - x0, py - y0).min()
     out = (np.array([go, stand]) - CONFLICT_RADIUS_M) / layout.conflict_norm_m
