@@ -63,6 +63,10 @@ are placed so that one walks into the parked robot within 10 s, when the start a
 ``info["encounter"]`` says whether the episode got one; 0, the default, draws as before);
 ``encounter_route`` (the person walks into where the robot would be driving its global path at
 0.2 m/s, within 30 s, instead of into the parked robot);
+``people_estimates`` where the people entries of the observation (and the gate's) come from:
+"model" (the default: the true walkers with independent noise each step, ``PEOPLE_*`` below) or
+"tracker" (the onboard :class:`~ugv_stack.perception.tracker.PeopleTracker` itself, run on
+the simulated scans from the true pose: its misses at range, lag and correlated velocity errors);
 ``render_mode`` "rgb_array" (a top-down picture) or "human" (pybullet GUI).
 
 ## Version History
@@ -97,7 +101,7 @@ from ugv_stack.global_planner import GlobalPlanner
 from ugv_stack.messages import Pose2D, Scan, Twist
 from ugv_stack.perception.ekf import EstimatedState
 from ugv_stack.perception.scan import clean_scan, scan_sectors
-from ugv_stack.perception.tracker import Track
+from ugv_stack.perception.tracker import PeopleTracker, Track
 from ugv_stack.planning import LOS_CLEARANCE_M, Grid, build_grid
 from ugv_stack.policy.motions import MOTION_ENTRIES, motion_entries
 from ugv_stack.policy.observation import (
@@ -128,8 +132,13 @@ DEFAULT_LAYOUT = ObservationLayout()
 FIELD_CACHE_SIZE = 64
 GLOBAL_PLANS = ("runtime", "shortest")  # the sub-goals' path: the runtime's plan, or v1's
 SHIELD_PENALTY = 0.5  # reward per step for a fully refused command when shield=True
-# Tracker-like noise on the people slots (layout.people_k > 0), measured on the onboard tracker
-# in SIL: position and velocity errors [m, m/s] (1 sigma) and the chance a person is missed.
+# Tracker-like noise on the people entries (people_estimates "model"): position and velocity
+# errors [m, m/s] (1 sigma, independent each step) and the chance a person is missed. Lighter
+# than the onboard tracker's in SIL (BENCHMARKS.md, twenty-fourth session: 0.10 m and
+# 0.21-0.24 m/s per axis, correlated over about 0.3 s, 24 % missed within 3.5 m, most beyond
+# 2 m); people_estimates "tracker" runs that tracker instead.
+PEOPLE_ESTIMATES = ("model", "tracker")
+SCAN_ORIGIN_M = (-0.032, 0.0)  # base_scan in base_footprint (the runtime's scan_xy_offset) [m]
 PEOPLE_POS_SIGMA_M = 0.05
 PEOPLE_VEL_SIGMA_MPS = 0.15
 PEOPLE_MISS_P = 0.05
@@ -160,6 +169,7 @@ class FarmNavEnv(gym.Env):
         encounter_prob: float = 0.0,
         encounter_route: bool = False,
         gate: GateConfig | None = None,
+        people_estimates: str = "model",
     ) -> None:
         if mode not in ("static", "dynamic"):
             raise ValueError(f"mode must be 'static' or 'dynamic', got {mode!r}")
@@ -173,9 +183,16 @@ class FarmNavEnv(gym.Env):
             raise ValueError("encounter_prob: encounters need people (mode 'dynamic')")
         if encounter_route and not encounter_prob:
             raise ValueError("encounter_route: places encounters; give encounter_prob > 0")
+        if people_estimates not in PEOPLE_ESTIMATES:
+            raise ValueError(
+                f"people_estimates must be one of {PEOPLE_ESTIMATES}, got {people_estimates!r}"
+            )
         if gate is not None and not isinstance(gate, GateConfig):
             raise ValueError(f"gate must be a GateConfig or None, got {type(gate).__name__}")
         self.mode = mode
+        self.people_estimates = people_estimates
+        self._people_tracker: PeopleTracker | None = None
+        self._people_tracker_field: FieldMap | None = None
         self.gate = gate
         self._gate: ConflictGate | None = None
         self._gate_field: FieldMap | None = None
@@ -293,7 +310,12 @@ class FarmNavEnv(gym.Env):
         self._min_person = self._person_clearance(self.task.start)
         self._scan_every = max(1, int(round(1.0 / (self.lidar.rate_hz * CONTROL_DT))))
         self._latency = w.dr.latency_steps
-        self._scan = w.scan(w.time)
+        if self.people_estimates == "tracker":
+            if self._people_tracker is None or self._people_tracker_field is not fm:
+                self._people_tracker = PeopleTracker(fm)
+                self._people_tracker_field = fm
+            self._people_tracker.reset()
+        self._take_scan()
         self._sectors: np.ndarray | None = None
         self._sensor_hist: deque = deque(maxlen=self._latency + 1)
         self.trajectory: list[tuple[float, float, float]] = [
@@ -324,7 +346,7 @@ class FarmNavEnv(gym.Env):
         self.contacts.extend(events)
         self._steps += 1
         if self._steps % self._scan_every == 0:
-            self._scan = self.world.scan(self.world.time)
+            self._take_scan()
             self._sectors = None
         pose = self.world.true_pose()
         self._travelled += math.hypot(pose.x - self._last_xy[0], pose.y - self._last_xy[1])
@@ -472,11 +494,25 @@ class FarmNavEnv(gym.Env):
         )
         return obs, info
 
-    def _people_seen(self, rng: np.random.Generator | None = None) -> tuple[np.ndarray, np.ndarray]:
-        """People as the onboard tracker would report them: true walkers plus noise, some
-        missed; positions [m] and velocities [m/s], (n, 2) each, field frame. The noise is
-        drawn from ``rng`` (default: the observation's)."""
+    def _take_scan(self) -> None:
+        """The LiDAR scan of now; with ``people_estimates="tracker"`` also the tracker's update."""
         w = self.world
+        self._scan = w.scan(w.time)
+        if self._people_tracker is not None and self.people_estimates == "tracker":
+            clean = clean_scan(self._scan, origin=SCAN_ORIGIN_M)
+            self._people_tracker.update(clean, w.true_pose(), self._scan.header.stamp)
+
+    def _people_seen(self, rng: np.random.Generator | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """People as the onboard tracker would report them, positions [m] and velocities
+        [m/s], (n, 2) each, field frame: with ``people_estimates="model"`` the true walkers
+        plus noise drawn from ``rng`` (default: the observation's), some missed; with
+        "tracker" the onboard tracker's confirmed tracks, predicted to now."""
+        w = self.world
+        if self.people_estimates == "tracker" and self._people_tracker is not None:
+            tracks = self._people_tracker.tracks(stamp=w.time)
+            pos = np.array([t.position for t in tracks], np.float64).reshape(-1, 2)
+            vel = np.array([t.velocity for t in tracks], np.float64).reshape(-1, 2)
+            return pos, vel
         rng = self._obs_rng if rng is None else rng
         if not len(w.walkers):
             return np.zeros((0, 2)), np.zeros((0, 2))

@@ -182,6 +182,11 @@ def test_distill_rejects_bad_arguments_in_one_line(tmp_path, capsys, extra, need
     assert not (tmp_path / "x").exists()
 
 
+def test_distill_config_names_unknown_people_estimates():
+    with pytest.raises(UserError, match="--people-estimates: 'model' or 'tracker', got 'oracle'"):
+        DistillConfig(teacher=str(TEACHER_MODEL), people_estimates="oracle").validate()
+
+
 def test_the_shipped_student_names_its_teacher_and_runs_in_the_runtime():
     card = read_card(STUDENT_MODEL)
     assert card["algo"] == "dagger" and card["parity_max_abs_diff"] <= 1e-5

@@ -237,6 +237,18 @@ def test_eval_cli_gate_reports_its_settings_and_where_people_were_met(model, cap
     assert rc == 0 and r["gate"] is None and r["gate_stop_share"] == 0.0
 
 
+def test_eval_cli_people_estimates_from_the_tracker_are_reported(model, capsys):
+    args = ["eval", "--model", str(model), "--field", "deploy/fields/demo_field.yaml"]
+    args += ["--episodes", "1", "--workers", "1", "--json"]
+    rc = main([*args, "--people-estimates", "tracker", "--gate-m", "0.3", "--gate-motions"])
+    r = json.loads(capsys.readouterr().out, parse_constant=_no_constants)
+    assert rc == 0 and r["people_estimates"] == "tracker" and r["gate"]["motions"] is True
+    assert sum(r[k] for k in RATES) == pytest.approx(1.0)
+    rc = main(args)
+    r = json.loads(capsys.readouterr().out, parse_constant=_no_constants)
+    assert rc == 0 and r["people_estimates"] == "model"
+
+
 def test_eval_cli_rejects_bad_gate_options_in_one_line(model, capsys):
     for args, needle in [
         (["--gate-range-m", "8"], "--gate-range-m: only with --gate-m"),

@@ -186,3 +186,37 @@ def test_subgoals_follow_the_runtimes_plan_not_the_shortest_path(demo):
     old.close()
     with pytest.raises(ValueError, match="global_plan"):
         FarmNavEnv(global_plan="straight")
+
+
+def test_people_estimates_can_come_from_the_onboard_tracker():
+    """With ``people_estimates="tracker"`` the people entries are the onboard tracker's tracks
+    of the simulated scans: a parked robot 1.5 m from ARENA's walker (x = 1 m, 1 m/s) sees it
+    where and as fast as it walks, and deterministically."""
+    from tests.sim_fixtures import ARENA
+
+    with pytest.raises(ValueError, match="people_estimates must be one of"):
+        FarmNavEnv(mode="dynamic", field=ARENA, people_estimates="oracle")
+    opts = {"start": (2.5, 2.0, math.pi), "goal": (3.6, 2.0)}
+    runs = []
+    for _ in range(2):
+        env = FarmNavEnv(mode="dynamic", field=ARENA, people_estimates="tracker")
+        env.reset(seed=3, options=opts)
+        errs, seen = [], []
+        for _ in range(30):  # 3 s parked
+            env.step(np.array([-1.0, 0.0]))
+            pos, vel = env._people_seen()
+            seen.append(pos.copy())
+            truth_p, truth_v = env.world.people_positions()[0], env.world.people_velocities()[0]
+            if len(pos):
+                i = int(np.argmin(np.hypot(*(pos - truth_p).T)))
+                errs.append((np.hypot(*(pos[i] - truth_p)), np.hypot(*(vel[i] - truth_v))))
+        runs.append(seen)
+        env.close()
+    # Nothing before a track is confirmed (three scans at 5 Hz), which the noise model lacks.
+    assert [len(p) for p in runs[0][:3]] == [0, 0, 0]
+    assert len(errs) >= 20
+    late = np.array(errs[-10:])  # the walker turns back at y = 3.4 m in these 10 steps
+    assert late[:, 0].max() < 0.25 and late[:, 1].max() < 1.0, late
+    assert np.median(late[:, 0]) < 0.1 and np.median(late[:, 1]) < 0.2, late
+    for a, b in zip(*runs, strict=True):  # same seed, same tracks
+        np.testing.assert_array_equal(a, b)

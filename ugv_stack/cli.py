@@ -38,6 +38,7 @@ BENCHES = {
     "link": "ugv_stack.commands.bench_link",
     "sil": "ugv_stack.commands.bench_sil",
     "sb3": "ugv_stack.commands.bench_sb3",
+    "tracker": "ugv_stack.commands.bench_tracker",
 }
 
 

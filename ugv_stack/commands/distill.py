@@ -55,6 +55,13 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--seed", type=nonneg_int, default=0)
     p.add_argument("--workers", type=int, default=2, help="worker processes")
     p.add_argument("--field", metavar="FILE", help="one field map (default: generated fields)")
+    p.add_argument(
+        "--people-estimates",
+        choices=["model", "tracker"],
+        default="model",
+        help="the observation's people: 'model' (true walkers with noise) or 'tracker' (the "
+        "onboard people tracker on the simulated scans, as on the robot)",
+    )
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--no-progress", action="store_true")
     p.set_defaults(func=_run)
@@ -80,6 +87,7 @@ def _run(a: argparse.Namespace) -> int:
         seed=a.seed,
         workers=a.workers,
         field=a.field,
+        people_estimates=a.people_estimates,
     )
     command = "ugv-stack " + " ".join(shlex.quote(x) for x in sys.argv[1:])
     res = distill(cfg, Path(a.out), command, progress=not (a.no_progress or a.json))

@@ -29,6 +29,14 @@ def register(sub: argparse._SubParsersAction) -> None:
         action="store_true",
         help="run the policy behind the onboard safety supervisor (default: the raw policy)",
     )
+    p.add_argument(
+        "--people-estimates",
+        choices=["model", "tracker"],
+        default="model",
+        help="where the observation's people estimates come from: 'model' (the true walkers "
+        "with tracker-like noise, the benchmark's) or 'tracker' (the onboard people tracker on "
+        "the simulated scans, as on the robot)",
+    )
     g = p.add_argument_group(
         "conflict gate",
         "an analysis tool: stop the policy when driving on is predicted to run into someone "
@@ -87,6 +95,14 @@ def _run(a: argparse.Namespace) -> int:
 
 
 def _env_kwargs(a: argparse.Namespace) -> dict | None:
+    """The environment switches of ``--people-estimates``, ``--shield`` and ``--gate-*``."""
+    kw = _policy_env_kwargs(a)
+    if a.people_estimates != "model":
+        kw = {**(kw or {}), "people_estimates": a.people_estimates}
+    return kw
+
+
+def _policy_env_kwargs(a: argparse.Namespace) -> dict | None:
     """The environment switches of ``--shield`` and the ``--gate-*`` options."""
     from ugv_stack.errors import UserError
 

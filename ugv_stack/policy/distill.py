@@ -70,6 +70,7 @@ class DistillConfig:
     seed: int = 0
     workers: int = 2
     field: str | None = None  # one field map; None: generated training fields
+    people_estimates: str = "model"  # the observation's people: "model" or "tracker" (FarmNavEnv)
 
     def validate(self) -> None:
         for name in ("episodes", "epochs", "batch_size", "workers"):
@@ -89,6 +90,10 @@ class DistillConfig:
                 raise UserError(f"--{name.replace('_', '-')}: must be a finite number > 0, got {v}")
         if not Path(self.teacher).is_file():
             raise UserError(f"--teacher: {self.teacher}: model file not found")
+        if self.people_estimates not in ("model", "tracker"):
+            raise UserError(
+                f"--people-estimates: 'model' or 'tracker', got {self.people_estimates!r}"
+            )
         if self.field and not Path(self.field).is_file():
             raise UserError(f"--field: {self.field}: file not found")
         if self.field:  # a file that is not a field map fails here, before any run directory
@@ -173,6 +178,7 @@ def _env(cfg: DistillConfig, lay: ObservationLayout):
     from sim.env import FarmNavEnv
 
     kw = {"mode": "dynamic", "layout": lay, "reward": "progress"}
+    kw["people_estimates"] = cfg.people_estimates
     if cfg.field:
         kw["field"] = cfg.field
     else:

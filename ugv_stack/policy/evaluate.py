@@ -194,6 +194,7 @@ def summarise(records: list[dict], spec: EvalSpec | None = None) -> dict:
                 "shield": bool((spec.env_kwargs or {}).get("shield", False)),
                 "gate": gate.to_dict() if (gate := (spec.env_kwargs or {}).get("gate")) else None,
                 "environment": _env_id((spec.env_kwargs or {}).get("global_plan", "runtime")),
+                "people_estimates": (spec.env_kwargs or {}).get("people_estimates", "model"),
             }
         )
     return res
