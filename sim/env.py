@@ -103,7 +103,7 @@ from ugv_stack.perception.ekf import EstimatedState
 from ugv_stack.perception.scan import clean_scan, scan_sectors
 from ugv_stack.perception.tracker import PeopleTracker, Track
 from ugv_stack.planning import LOS_CLEARANCE_M, Grid, build_grid
-from ugv_stack.policy.motions import MOTION_ENTRIES, motion_entries
+from ugv_stack.policy.motions import MOTION_ENTRIES, command_clearance, motion_entries
 from ugv_stack.policy.observation import (
     CONFLICT_ENTRIES,
     PERSON_SLOT,
@@ -193,6 +193,7 @@ class FarmNavEnv(gym.Env):
         self.people_estimates = people_estimates
         self._people_tracker: PeopleTracker | None = None
         self._people_tracker_field: FieldMap | None = None
+        self._seen_now: tuple[np.ndarray, np.ndarray] | None = None  # last observation's people
         self.gate = gate
         self._gate: ConflictGate | None = None
         self._gate_field: FieldMap | None = None
@@ -442,6 +443,7 @@ class FarmNavEnv(gym.Env):
         sectors = self._sectors
         lay = self.layout
         seen = self._people_seen() if lay.people_k or lay.conflict or lay.motions else None
+        self._seen_now = seen
         people = people_slots(lay, pose, *seen) if lay.people_k else None
         ww = cf = None
         if lay.walkway:
@@ -493,6 +495,19 @@ class FarmNavEnv(gym.Env):
             _min_range_now=float(sectors.min()) if len(sectors) else math.inf,
         )
         return obs, info
+
+    def command_clearance(self, v: float, w: float) -> float:
+        """The smallest predicted clearance [m] to the people of the last observation's people
+        estimates (this step's, before the layout's latency) of holding (v [m/s], w [rad/s])
+        from the true pose (``ugv_stack.policy.motions.command_clearance``; along the walkways
+        too where the layout predicts so); inf when the layout has no people entries."""
+        seen = self._seen_now
+        if seen is None:
+            return math.inf
+        p = self.world.true_pose()
+        wk = self._walkways(self.field) if self.layout.conflict_walkways else None
+        along = wk.follow if wk is not None else None
+        return command_clearance((p.x, p.y, p.yaw), v, w, *seen, self.layout.people_range_m, along)
 
     def _take_scan(self) -> None:
         """The LiDAR scan of now; with ``people_estimates="tracker"`` also the tracker's update."""

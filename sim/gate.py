@@ -16,7 +16,9 @@ the field's size: everyone), predicts them ``horizon_s`` ahead, in a straight li
 the map's walkways round their corners (``walkways``, as the supervisor does). With ``motions`` it
 does what ``distill --motions`` teaches: where driving the path on is not clear, it takes the
 first command of the clearest of the motion set (``ugv_stack.policy.motions``; standing is one of
-them), inside walkways too, if that is clearer than the path. The robot's safety on the robot is
+them), inside walkways too, if that is clearer than the path; with ``check_command`` also where
+the policy's own command, held, is not clear, if the motion is clearer than it. The robot's
+safety on the robot is
 the supervisor's job (``ugv_stack.safety``), not this.
 """
 
@@ -29,7 +31,12 @@ from dataclasses import asdict, dataclass, replace
 import numpy as np
 
 from ugv_stack.field import FieldMap
-from ugv_stack.policy.motions import FIRST_COMMANDS, motion_entries, motion_rule
+from ugv_stack.policy.motions import (
+    FIRST_COMMANDS,
+    command_clearance,
+    motion_entries,
+    motion_rule,
+)
 from ugv_stack.policy.observation import DEFAULT_LAYOUT, conflict_entries, conflict_says_stop
 from ugv_stack.safety.walkways import Walkways
 
@@ -49,6 +56,7 @@ class GateConfig:
     outside_only: bool = False
     motions: bool = False
     cap_m: float = 0.5
+    check_command: bool = False
 
     def __post_init__(self) -> None:
         for name, lo in (("clear_m", 0.0), ("range_m", 0.0), ("horizon_s", 0.0), ("cap_m", 0.0)):
@@ -59,7 +67,9 @@ class GateConfig:
                 raise ValueError(f"gate {name}: must be > {lo:g}, got {v!r}")
         if self.motions and self.outside_only:
             raise ValueError("gate motions: not with outside_only (motions act inside walkways)")
-        for name in ("walkways", "outside_only", "motions"):
+        if self.check_command and not self.motions:
+            raise ValueError("gate check_command: only with motions (it picks among them)")
+        for name in ("walkways", "outside_only", "motions", "check_command"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(
                     f"gate {name}: expected true or false, got {getattr(self, name)!r}"
@@ -136,10 +146,13 @@ class ConflictGate:
         drive, stand = self.clearances(path, index, xy, positions, velocities)
         if not self.config.motions:
             return gate_command(v, w, drive, stand, self.config.clear_m)
-        if drive >= self.config.clear_m:  # motion_rule's first test, before the costly entries
-            return v, w, False
         along = self.walkways.follow if self.walkways is not None else None
         pose = (float(xy[0]), float(xy[1]), float(yaw))
+        cmd = None
+        if self.config.check_command:
+            cmd = command_clearance(pose, v, w, positions, velocities, self.config.range_m, along)
+        if drive >= self.config.clear_m and (cmd is None or cmd >= self.config.clear_m):
+            return v, w, False  # motion_rule's first test, before the costly entries
         e = motion_entries(
             pose, positions, velocities, self.config.range_m, 1.0, along, self.field.clearance_at
         )
@@ -147,7 +160,7 @@ class ConflictGate:
         dx, dy = sub[0] - pose[0], sub[1] - pose[1]
         c, s = math.cos(yaw), math.sin(yaw)
         sub_rf = (c * dx + s * dy, -s * dx + c * dy)
-        k = motion_rule(drive, e, sub_rf, self.config.clear_m, self.config.cap_m)
+        k = motion_rule(drive, e, sub_rf, self.config.clear_m, self.config.cap_m, cmd)
         if k is None:
             return v, w, False
         return float(FIRST_COMMANDS[k, 0]), float(FIRST_COMMANDS[k, 1]), True

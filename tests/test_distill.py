@@ -168,6 +168,7 @@ def test_a_small_motion_distillation_exports_layout_six_for_the_runtime(tmp_path
         (["--episodes", "0"], "--episodes: must be >= 1"),
         (["--rounds", "-1"], "--rounds: must be >= 0"),
         (["--gate-m", "nan"], "--gate-m: must be a finite number > 0"),
+        (["--check-command"], "--check-command: only with --motions"),
         (["--teacher", "nope.onnx"], "--teacher: nope.onnx: model file not found"),
         (["--field", "{tmp}/goals.yaml"], "goals.yaml: size: missing"),
     ],

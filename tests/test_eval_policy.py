@@ -226,6 +226,7 @@ def test_eval_cli_gate_reports_its_settings_and_where_people_were_met(model, cap
         "outside_only": False,
         "motions": False,
         "cap_m": 0.5,
+        "check_command": False,
     }
     # Someone is always in sight and closer than 50 m: the gate holds the robot, except when
     # standing would be worse than driving on.
@@ -253,6 +254,8 @@ def test_eval_cli_rejects_bad_gate_options_in_one_line(model, capsys):
     for args, needle in [
         (["--gate-range-m", "8"], "--gate-range-m: only with --gate-m"),
         (["--gate-walkways"], "--gate-walkways: only with --gate-m"),
+        (["--gate-check-command"], "--gate-check-command: only with --gate-m"),
+        (["--gate-m", "0.3", "--gate-check-command"], "check_command: only with motions"),
         (["--gate-outside-only"], "--gate-outside-only: only with --gate-m"),
         (["--gate-m", "-1"], "--gate: gate clear_m: must be > 0, got -1.0"),
         (["--gate-m", "0.3", "--gate-horizon-s", "inf"], "gate horizon_s: expected a finite"),

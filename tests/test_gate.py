@@ -76,6 +76,27 @@ def test_the_motion_gate_turns_away_where_standing_is_no_way_out():
         GateConfig(motions=True, outside_only=True)
 
 
+def test_the_command_check_stops_a_policy_turning_on_the_spot_in_a_walkers_way():
+    """A walker 2 m to the robot's left walking at it, the path east clear of them: the plain
+    motion gate lets the policy turn on the spot there; with check_command the gate moves off."""
+    from ugv_stack.field import field_from_dict
+
+    open_field = field_from_dict({"name": "open", "size": [12.0, 6.0]})
+    path = np.column_stack([np.arange(3.1, 9.01, 0.1), np.full(60, 3.0)])
+    crossing = ([[3.0, 5.0]], [[0.0, -0.5]])  # reaches (3, 3) in 4 s
+    plain = ConflictGate(GateConfig(clear_m=0.3, motions=True), open_field)
+    drive, _ = plain.clearances(path, 0, (3.0, 3.0), *crossing)
+    assert drive >= 0.3
+    assert plain(0.0, 2.0, path, 0, (3.0, 3.0), *crossing, 0.0, (4.0, 3.0)) == (0.0, 2.0, False)
+    cfg = GateConfig(clear_m=0.3, motions=True, check_command=True)
+    v, w, over = ConflictGate(cfg, open_field)(
+        0.0, 2.0, path, 0, (3.0, 3.0), *crossing, 0.0, (4.0, 3.0)
+    )
+    assert over and v > 0.0  # drives off, out of the walker's line
+    with pytest.raises(ValueError, match="check_command: only with motions"):
+        GateConfig(check_command=True)
+
+
 @pytest.mark.parametrize(
     "kw, needle",
     [
@@ -86,6 +107,7 @@ def test_the_motion_gate_turns_away_where_standing_is_no_way_out():
         ({"horizon_s": True}, "gate horizon_s: expected a finite number"),
         ({"walkways": 1}, "gate walkways: expected true or false"),
         ({"outside_only": "yes"}, "gate outside_only: expected true or false"),
+        ({"motions": True, "check_command": 1}, "gate check_command: expected true or false"),
     ],
 )
 def test_gate_config_names_the_bad_value(kw, needle):

@@ -21,9 +21,12 @@ from ugv_stack.policy.motions import (
     MOTION_RADIUS_M,
     MOTIONS,
     ROBOT_FRAME_PATHS,
+    arc_path,
     best_motion,
+    command_clearance,
     motion_entries,
     motion_paths,
+    motion_rule,
 )
 from ugv_stack.policy.observation import DEFAULT_LAYOUT, ObservationLayout, build_observation
 
@@ -152,6 +155,35 @@ def test_the_motion_teacher_keeps_the_policy_unless_the_path_is_not_clear_and_a_
     e[turn] = 0.08
     a, over = teacher_action(_obs6(0.1, e), go, LAY6, 0.3)  # nothing clearer than the path
     assert not over and a.tolist() == go.tolist()
+
+
+def test_a_held_command_is_predicted_as_the_motion_of_the_same_arc():
+    pose = (1.0, 2.0, 0.7)
+    people = ([[2.5, 2.6], [0.2, 3.0]], [[-0.6, 0.1], [0.5, -0.4]])
+    for k, (ts, _, v, w) in enumerate(MOTIONS):
+        if ts:  # turns in place then straight are not one held command
+            continue
+        np.testing.assert_allclose(arc_path(pose, v, w), motion_paths(pose)[k], atol=1e-12)
+        e = motion_entries(pose, *people, 3.5, 1000.0)[k] * 1000.0
+        assert max(command_clearance(pose, v, w, *people, 3.5), 0.0) == pytest.approx(e, abs=1e-9)
+    assert command_clearance(pose, 0.2, 0.0, [[9.0, 9.0]], [[0.0, 0.0]], 3.5) == math.inf
+
+
+def test_the_rule_with_the_command_check_also_acts_where_only_the_command_is_not_clear():
+    e = np.full(MOTION_ENTRIES, 0.1)
+    turn = MOTIONS.index((0.8, 2.0, 0.22, 0.0))
+    e[turn] = 0.6
+    sub = (1.0, 0.0)
+    # The path is clear: without the check the policy keeps its command whatever it is.
+    assert motion_rule(0.5, e, sub, 0.3, 0.5) is None
+    assert motion_rule(0.5, e, sub, 0.3, 0.5, command_m=0.5) is None  # and its command is too
+    # Its command (e.g. turning on the spot where someone will walk) is not clear: the
+    # clearest motion, if it is clearer than that command.
+    assert motion_rule(0.5, e, sub, 0.3, 0.5, command_m=0.05) == turn
+    assert motion_rule(0.5, e, sub, 0.3, 0.5, command_m=0.7) is None
+    # The path is not clear but the policy's own command is clearer than any motion: kept.
+    assert motion_rule(0.1, e, sub, 0.3, 0.5) == turn
+    assert motion_rule(0.1, e, sub, 0.3, 0.5, command_m=0.65) is None
 
 
 def test_the_simulator_fills_the_motion_entries_without_changing_the_rest():

@@ -220,3 +220,30 @@ def test_people_estimates_can_come_from_the_onboard_tracker():
     assert np.median(late[:, 0]) < 0.1 and np.median(late[:, 1]) < 0.2, late
     for a, b in zip(*runs, strict=True):  # same seed, same tracks
         np.testing.assert_array_equal(a, b)
+
+
+def test_command_clearance_uses_the_observations_people_and_pose():
+    """The distill teacher's command check: holding (0, 0) is the observation's standing
+    motion entry (same estimates, same pose); without people entries it is inf."""
+    from tests.sim_fixtures import ARENA
+    from ugv_stack.policy.motions import MOTIONS
+    from ugv_stack.policy.observation import DEFAULT_LAYOUT
+
+    lay = DEFAULT_LAYOUT.with_walkway().with_conflict(True, walkways=True).with_motions()
+    opts = {"start": (2.0, 2.0, math.pi), "goal": (3.6, 2.0)}
+    env = FarmNavEnv(mode="dynamic", field=ARENA, layout=lay)
+    obs, _ = env.reset(seed=3, options=opts)
+    stand = lay.motion_offset + MOTIONS.index((0.0, 0.0, 0.0, 0.0))
+    checked = 0
+    for _ in range(20):
+        c = env.command_clearance(0.0, 0.0)
+        if math.isfinite(c):
+            assert obs[stand] == pytest.approx(
+                min(max(c, 0.0) / lay.conflict_norm_m, 1.0), abs=1e-6
+            )
+            checked += 1
+        obs, *_ = env.step(np.array([-1.0, 0.0]))
+    assert checked >= 15
+    plain = FarmNavEnv(mode="dynamic", field=ARENA)
+    plain.reset(seed=3, options=opts)
+    assert plain.command_clearance(0.0, 0.0) == math.inf

@@ -56,6 +56,12 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--workers", type=int, default=2, help="worker processes")
     p.add_argument("--field", metavar="FILE", help="one field map (default: generated fields)")
     p.add_argument(
+        "--check-command",
+        action="store_true",
+        help="with --motions: the teacher also acts where the policy's own command, held, is "
+        "predicted to come too close to someone (eval --gate-check-command)",
+    )
+    p.add_argument(
         "--people-estimates",
         choices=["model", "tracker"],
         default="model",
@@ -88,6 +94,7 @@ def _run(a: argparse.Namespace) -> int:
         workers=a.workers,
         field=a.field,
         people_estimates=a.people_estimates,
+        check_command=a.check_command,
     )
     command = "ugv-stack " + " ".join(shlex.quote(x) for x in sys.argv[1:])
     res = distill(cfg, Path(a.out), command, progress=not (a.no_progress or a.json))

@@ -54,6 +54,11 @@ def register(sub: argparse._SubParsersAction) -> None:
         action="store_true",
         help="take the clearest of a set of motions instead of stopping (distill --motions' rule)",
     )
+    g.add_argument(
+        "--gate-check-command",
+        action="store_true",
+        help="with --gate-motions: also act where the policy's own command, held, is not clear",
+    )
     p.add_argument(
         "--write-card",
         action="store_true",
@@ -115,6 +120,7 @@ def _policy_env_kwargs(a: argparse.Namespace) -> dict | None:
                 ("--gate-walkways", a.gate_walkways),
                 ("--gate-outside-only", a.gate_outside_only),
                 ("--gate-motions", a.gate_motions),
+                ("--gate-check-command", a.gate_check_command),
             )
             if on
         ]
@@ -132,6 +138,7 @@ def _policy_env_kwargs(a: argparse.Namespace) -> dict | None:
             walkways=a.gate_walkways,
             outside_only=a.gate_outside_only,
             motions=a.gate_motions,
+            check_command=a.gate_check_command,
             **kw,
         )
     except ValueError as e:

@@ -71,6 +71,8 @@ class DistillConfig:
     workers: int = 2
     field: str | None = None  # one field map; None: generated training fields
     people_estimates: str = "model"  # the observation's people: "model" or "tracker" (FarmNavEnv)
+    check_command: bool = False  # motion teacher: also act where the policy's own command is not
+    # clear (motions.motion_rule's command_m)
 
     def validate(self) -> None:
         for name in ("episodes", "epochs", "batch_size", "workers"):
@@ -90,6 +92,8 @@ class DistillConfig:
                 raise UserError(f"--{name.replace('_', '-')}: must be a finite number > 0, got {v}")
         if not Path(self.teacher).is_file():
             raise UserError(f"--teacher: {self.teacher}: model file not found")
+        if self.check_command and not self.motions:
+            raise UserError("--check-command: only with --motions (the motion teacher's)")
         if self.people_estimates not in ("model", "tracker"):
             raise UserError(
                 f"--people-estimates: 'model' or 'tracker', got {self.people_estimates!r}"
@@ -117,17 +121,19 @@ def teacher_action(
     lay: ObservationLayout,
     gate_m: float,
     cap_m: float = 0.5,
+    command_m: float | None = None,
 ) -> tuple[np.ndarray, bool]:
     """The teacher's normalised action for the student's observation ``obs`` given the
     policy's own (normalised) action on its part of it: (action, overridden). Layout 5: the
-    outside-walkway stop rule; layout 6: the clearest motion where the path is not clear."""
+    outside-walkway stop rule; layout 6: the clearest motion where the path is not clear (or,
+    given ``command_m`` [m], the policy's command's predicted clearance, where that is not)."""
     drive, stand = obs[lay.conflict_offset : lay.conflict_offset + 2] * lay.conflict_norm_m
     if lay.motions:
         e = obs[lay.motion_offset : lay.motion_offset + MOTION_ENTRIES] * lay.conflict_norm_m
         n = lay.n_sectors
         dist, ang = float(obs[n]) * lay.goal_dist_norm_m, float(obs[n + 1]) * math.pi
         sub = (dist * math.cos(ang), dist * math.sin(ang))
-        k = motion_rule(float(drive), e, sub, gate_m, cap_m)
+        k = motion_rule(float(drive), e, sub, gate_m, cap_m, command_m)
         if k is None:
             return policy_action.astype(np.float32), False
         return twist_to_action(*FIRST_COMMANDS[k], lay), True
@@ -207,7 +213,8 @@ def _episodes(args) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[str]]:
         while True:
             v, w = teacher(obs[: tl.size])
             pa = np.array([2.0 * v / tl.v_max - 1.0, w / tl.w_max], np.float32)
-            label, stopped = teacher_action(obs, pa, lay, cfg.gate_m, cfg.cap_m)
+            cm = env.command_clearance(v, w) if cfg.check_command else None
+            label, stopped = teacher_action(obs, pa, lay, cfg.gate_m, cfg.cap_m, cm)
             if student is None:
                 act = label
             else:

@@ -128,6 +128,45 @@ def motion_entries(
     return out
 
 
+def arc_path(
+    pose: tuple[float, float, float], v: float, w: float, horizon_s: float = MOTION_HORIZON_S
+) -> np.ndarray:
+    """(T, 2) positions [m], field frame, of holding the command (v [m/s], w [rad/s]) from
+    ``pose`` (x [m], y [m], yaw [rad]) at t = 0, MOTION_DT_S, ... ``horizon_s``."""
+    t = MOTION_DT_S * np.arange(int(round(horizon_s / MOTION_DT_S)) + 1)
+    x0, y0, th = (float(p) for p in pose)
+    yaw = th + w * t
+    if abs(w) < 1e-9:
+        return np.stack([x0 + v * t * math.cos(th), y0 + v * t * math.sin(th)], axis=1)
+    x = x0 + v / w * (np.sin(yaw) - math.sin(th))
+    y = y0 - v / w * (np.cos(yaw) - math.cos(th))
+    return np.stack([x, y], axis=1)
+
+
+def command_clearance(
+    pose: tuple[float, float, float],
+    v: float,
+    w: float,
+    positions: np.ndarray,
+    velocities: np.ndarray,
+    people_range_m: float,
+    along: Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray | None] | None = None,
+) -> float:
+    """The smallest predicted clearance [m] (centre distance less ``MOTION_RADIUS_M``) to the
+    people seen within ``people_range_m`` while holding (v [m/s], w [rad/s]) from ``pose`` for
+    ``MOTION_HORIZON_S``, people predicted as in :func:`motion_entries`; inf with nobody seen."""
+    path = arc_path(pose, v, w)
+    pos = np.asarray(positions, dtype=np.float64).reshape(-1, 2)
+    vel = np.asarray(velocities, dtype=np.float64).reshape(-1, 2)
+    d0 = np.hypot(pos[:, 0] - float(pose[0]), pos[:, 1] - float(pose[1]))
+    ok = np.isfinite(d0) & np.isfinite(vel).all(axis=1) & (d0 <= people_range_m)
+    if not ok.any():
+        return math.inf
+    q = predicted_people(pos[ok], vel[ok], MOTION_DT_S * np.arange(len(path)), along)
+    d = np.hypot(path[None, :, 0] - q[:, :, 0], path[None, :, 1] - q[:, :, 1])
+    return float(d.min()) - MOTION_RADIUS_M
+
+
 def best_motion(
     entries_m: np.ndarray, subgoal_rf: tuple[float, float], cap_m: float
 ) -> tuple[int, float]:
@@ -149,12 +188,15 @@ def motion_rule(
     subgoal_rf: tuple[float, float],
     clear_m: float,
     cap_m: float,
+    command_m: float | None = None,
 ) -> int | None:
     """The motion teacher's decision: None (keep the policy's command) while driving the path
     on is predicted to keep ``clear_m`` [m] (``drive_m``), else the index of :func:`best_motion`
-    if it is clearer than the path, else None. Shared by ``distill --motions`` and
-    ``eval --gate-motions``."""
-    if drive_m >= clear_m:
+    if it is clearer than the path, else None. With ``command_m`` (the policy's own command's
+    :func:`command_clearance`) that command must keep ``clear_m`` too, and the best motion must
+    be clearer than it: a policy that turns on the spot where someone will walk is not kept
+    because the path would be clear. Shared by ``distill --motions`` and ``eval --gate-motions``."""
+    if drive_m >= clear_m and (command_m is None or command_m >= clear_m):
         return None
     k, clear = best_motion(entries_m, subgoal_rf, cap_m)
-    return k if clear > drive_m else None
+    return k if clear > (drive_m if command_m is None else command_m) else None
