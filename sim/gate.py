@@ -47,7 +47,11 @@ GATE_NORM_M = 1000.0  # the entries' normalisation here: large, so they stay in 
 class GateConfig:
     """``clear_m`` [m] stop threshold on the predicted driving clearance (footprint to body);
     ``range_m`` [m] people seen within; ``horizon_s`` [s] prediction horizon; ``walkways``
-    also predict people along the map's walkways; ``outside_only`` never stop inside one."""
+    also predict people along the map's walkways; ``outside_only`` never stop inside one;
+    ``motions`` take the clearest motion instead of stopping, ``cap_m`` [m] beyond which
+    motions count as equally clear, ``check_command`` also check the policy's own command,
+    ``growth_mps`` [m/s] with check_command, a margin growing with the prediction time for the
+    estimates' velocity error (:func:`~ugv_stack.policy.motions.motion_entries`)."""
 
     clear_m: float = 0.3
     range_m: float = 3.5
@@ -57,6 +61,7 @@ class GateConfig:
     motions: bool = False
     cap_m: float = 0.5
     check_command: bool = False
+    growth_mps: float = 0.0
 
     def __post_init__(self) -> None:
         for name, lo in (("clear_m", 0.0), ("range_m", 0.0), ("horizon_s", 0.0), ("cap_m", 0.0)):
@@ -65,6 +70,14 @@ class GateConfig:
                 raise ValueError(f"gate {name}: expected a finite number, got {v!r}")
             if v <= lo:
                 raise ValueError(f"gate {name}: must be > {lo:g}, got {v!r}")
+        g = self.growth_mps
+        if isinstance(g, bool) or not isinstance(g, (int, float)) or not 0.0 <= g < math.inf:
+            raise ValueError(f"gate growth_mps: expected a finite number >= 0, got {g!r}")
+        if g > 0.0 and not self.check_command:
+            raise ValueError(
+                "gate growth_mps: only with check_command (it widens the motions' and the "
+                "command's clearances)"
+            )
         if self.motions and self.outside_only:
             raise ValueError("gate motions: not with outside_only (motions act inside walkways)")
         if self.check_command and not self.motions:
@@ -147,14 +160,17 @@ class ConflictGate:
         if not self.config.motions:
             return gate_command(v, w, drive, stand, self.config.clear_m)
         along = self.walkways.follow if self.walkways is not None else None
+        g = self.config.growth_mps
         pose = (float(xy[0]), float(xy[1]), float(yaw))
         cmd = None
         if self.config.check_command:
-            cmd = command_clearance(pose, v, w, positions, velocities, self.config.range_m, along)
+            cmd = command_clearance(
+                pose, v, w, positions, velocities, self.config.range_m, along, g
+            )
         if drive >= self.config.clear_m and (cmd is None or cmd >= self.config.clear_m):
             return v, w, False  # motion_rule's first test, before the costly entries
         e = motion_entries(
-            pose, positions, velocities, self.config.range_m, 1.0, along, self.field.clearance_at
+            pose, positions, velocities, self.config.range_m, 1.0, along, self.field.clearance_at, g
         )
         sub = (pose[0], pose[1]) if subgoal is None else subgoal
         dx, dy = sub[0] - pose[0], sub[1] - pose[1]

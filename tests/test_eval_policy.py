@@ -227,6 +227,7 @@ def test_eval_cli_gate_reports_its_settings_and_where_people_were_met(model, cap
         "motions": False,
         "cap_m": 0.5,
         "check_command": False,
+        "growth_mps": 0.0,
     }
     # Someone is always in sight and closer than 50 m: the gate holds the robot, except when
     # standing would be worse than driving on.
@@ -255,6 +256,8 @@ def test_eval_cli_rejects_bad_gate_options_in_one_line(model, capsys):
         (["--gate-range-m", "8"], "--gate-range-m: only with --gate-m"),
         (["--gate-walkways"], "--gate-walkways: only with --gate-m"),
         (["--gate-check-command"], "--gate-check-command: only with --gate-m"),
+        (["--gate-growth", "0.1"], "--gate-growth: only with --gate-m"),
+        (["--gate-m", "0.3", "--gate-motions", "--gate-growth", "0.1"], "only with check_command"),
         (["--gate-m", "0.3", "--gate-check-command"], "check_command: only with motions"),
         (["--gate-outside-only"], "--gate-outside-only: only with --gate-m"),
         (["--gate-m", "-1"], "--gate: gate clear_m: must be > 0, got -1.0"),

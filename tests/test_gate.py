@@ -108,6 +108,12 @@ def test_the_command_check_stops_a_policy_turning_on_the_spot_in_a_walkers_way()
         ({"walkways": 1}, "gate walkways: expected true or false"),
         ({"outside_only": "yes"}, "gate outside_only: expected true or false"),
         ({"motions": True, "check_command": 1}, "gate check_command: expected true or false"),
+        ({"motions": True, "growth_mps": 0.1}, "gate growth_mps: only with check_command"),
+        (
+            {"motions": True, "check_command": True, "growth_mps": -0.1},
+            "gate growth_mps: expected a finite number >= 0",
+        ),
+        ({"growth_mps": float("inf")}, "gate growth_mps: expected a finite number >= 0"),
     ],
 )
 def test_gate_config_names_the_bad_value(kw, needle):

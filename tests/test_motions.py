@@ -169,6 +169,21 @@ def test_a_held_command_is_predicted_as_the_motion_of_the_same_arc():
     assert command_clearance(pose, 0.2, 0.0, [[9.0, 9.0]], [[0.0, 0.0]], 3.5) == math.inf
 
 
+def test_the_growth_margin_takes_growth_times_t_off_each_predicted_clearance():
+    pose = (1.0, 1.0, 0.0)
+    # Standing, a person standing 1.2 m ahead: closest at every t, so the margin's largest
+    # (growth * 3 s) counts; a walker coming at 0.8 m/s is closest at the horizon too.
+    e = motion_entries(pose, [[2.2, 1.0]], [[0.0, 0.0]], 3.5, 1.0, growth_mps=0.1)
+    assert e[STAND] == pytest.approx(1.2 - 0.3 - MOTION_RADIUS_M, abs=1e-9)
+    c = command_clearance(pose, 0.0, 0.0, [[4.0, 1.0]], [[-0.8, 0.0]], 3.5, growth_mps=0.1)
+    assert c == pytest.approx(0.6 - 0.3 - MOTION_RADIUS_M, abs=1e-9)
+    # Zero growth is the observation's entries exactly.
+    np.testing.assert_array_equal(
+        motion_entries(pose, [[2.2, 1.4]], [[-0.3, 0.1]], 3.5, 1.0, growth_mps=0.0),
+        motion_entries(pose, [[2.2, 1.4]], [[-0.3, 0.1]], 3.5, 1.0),
+    )
+
+
 def test_the_rule_with_the_command_check_also_acts_where_only_the_command_is_not_clear():
     e = np.full(MOTION_ENTRIES, 0.1)
     turn = MOTIONS.index((0.8, 2.0, 0.22, 0.0))

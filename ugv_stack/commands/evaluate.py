@@ -59,6 +59,13 @@ def register(sub: argparse._SubParsersAction) -> None:
         action="store_true",
         help="with --gate-motions: also act where the policy's own command, held, is not clear",
     )
+    g.add_argument(
+        "--gate-growth",
+        type=float,
+        metavar="MPS",
+        help="with --gate-check-command: a clearance margin growing this fast [m/s] with the "
+        "prediction time, for the people estimates' velocity error (0)",
+    )
     p.add_argument(
         "--write-card",
         action="store_true",
@@ -111,9 +118,14 @@ def _policy_env_kwargs(a: argparse.Namespace) -> dict | None:
     """The environment switches of ``--shield`` and the ``--gate-*`` options."""
     from ugv_stack.errors import UserError
 
-    opts = {"range_m": a.gate_range_m, "horizon_s": a.gate_horizon_s}
+    opts = {
+        "range_m": a.gate_range_m,
+        "horizon_s": a.gate_horizon_s,
+        "growth_mps": a.gate_growth,
+    }
     if a.gate_m is None:
-        given = [f"--gate-{k.replace('_', '-')}" for k, v in opts.items() if v is not None]
+        flags = {"range_m": "range-m", "horizon_s": "horizon-s", "growth_mps": "growth"}
+        given = [f"--gate-{flags[k]}" for k, v in opts.items() if v is not None]
         given += [
             f
             for f, on in (

@@ -101,13 +101,16 @@ def motion_entries(
     norm_m: float,
     along: Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray | None] | None = None,
     clearance_at: Callable[[np.ndarray, np.ndarray], np.ndarray] | None = None,
+    growth_mps: float = 0.0,
 ) -> np.ndarray:
     """(K,) entries in [0, 1]: per motion of :data:`MOTIONS` from ``pose`` (x [m], y [m], yaw
     [rad]), the smallest predicted clearance [m] to the people at ``positions`` [m] walking
     ``velocities`` [m/s] (those within ``people_range_m`` of the robot), centre distance less
     ``MOTION_RADIUS_M``, / ``norm_m``, clipped; 1 with nobody seen. ``clearance_at(x, y)`` ->
     static clearance [m] (arrays): a motion that comes closer than ``MOTION_STATIC_CLEAR_M``
-    within ``MOTION_STATIC_S`` gets 0."""
+    within ``MOTION_STATIC_S`` gets 0. ``growth_mps`` [m/s]: the clearance at time t is taken
+    ``growth_mps * t`` smaller, a margin for the estimates' velocity error (0: none, the
+    observation's)."""
     paths = motion_paths(pose)  # (K, T, 2)
     out = np.ones(MOTION_ENTRIES)
     pos = np.asarray(positions, dtype=np.float64).reshape(-1, 2)
@@ -119,7 +122,7 @@ def motion_entries(
         q = predicted_people(pos[ok], vel[ok], t, along)  # (P, T, 2)
         dx = paths[:, None, :, 0] - q[None, :, :, 0]  # (K, P, T)
         dy = paths[:, None, :, 1] - q[None, :, :, 1]
-        c = np.hypot(dx, dy).min(axis=(1, 2)) - MOTION_RADIUS_M
+        c = (np.hypot(dx, dy) - growth_mps * t).min(axis=(1, 2)) - MOTION_RADIUS_M
         out = np.minimum(np.maximum(c / norm_m, 0.0), 1.0)
     if clearance_at is not None:
         n = int(round(MOTION_STATIC_S / MOTION_DT_S)) + 1
@@ -151,10 +154,12 @@ def command_clearance(
     velocities: np.ndarray,
     people_range_m: float,
     along: Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray | None] | None = None,
+    growth_mps: float = 0.0,
 ) -> float:
     """The smallest predicted clearance [m] (centre distance less ``MOTION_RADIUS_M``) to the
     people seen within ``people_range_m`` while holding (v [m/s], w [rad/s]) from ``pose`` for
-    ``MOTION_HORIZON_S``, people predicted as in :func:`motion_entries`; inf with nobody seen."""
+    ``MOTION_HORIZON_S``, people predicted (and ``growth_mps`` applied) as in
+    :func:`motion_entries`; inf with nobody seen."""
     path = arc_path(pose, v, w)
     pos = np.asarray(positions, dtype=np.float64).reshape(-1, 2)
     vel = np.asarray(velocities, dtype=np.float64).reshape(-1, 2)
@@ -162,8 +167,9 @@ def command_clearance(
     ok = np.isfinite(d0) & np.isfinite(vel).all(axis=1) & (d0 <= people_range_m)
     if not ok.any():
         return math.inf
-    q = predicted_people(pos[ok], vel[ok], MOTION_DT_S * np.arange(len(path)), along)
-    d = np.hypot(path[None, :, 0] - q[:, :, 0], path[None, :, 1] - q[:, :, 1])
+    t = MOTION_DT_S * np.arange(len(path))
+    q = predicted_people(pos[ok], vel[ok], t, along)
+    d = np.hypot(path[None, :, 0] - q[:, :, 0], path[None, :, 1] - q[:, :, 1]) - growth_mps * t
     return float(d.min()) - MOTION_RADIUS_M
 
 
