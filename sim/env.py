@@ -135,8 +135,8 @@ SHIELD_PENALTY = 0.5  # reward per step for a fully refused command when shield=
 # Tracker-like noise on the people entries (people_estimates "model"): position and velocity
 # errors [m, m/s] (1 sigma, independent each step) and the chance a person is missed. Lighter
 # than the onboard tracker's in SIL (BENCHMARKS.md, twenty-fourth session: 0.10 m and
-# 0.21-0.24 m/s per axis, correlated over about 0.3 s, 24 % missed within 3.5 m, most beyond
-# 2 m); people_estimates "tracker" runs that tracker instead.
+# 0.19-0.25 m/s per axis, velocity errors correlated over about 0.3 s, 21 % missed within
+# 3.5 m, most beyond 2 m); people_estimates "tracker" runs that tracker instead.
 PEOPLE_ESTIMATES = ("model", "tracker")
 SCAN_ORIGIN_M = (-0.032, 0.0)  # base_scan in base_footprint (the runtime's scan_xy_offset) [m]
 PEOPLE_POS_SIGMA_M = 0.05
