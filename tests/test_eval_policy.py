@@ -257,6 +257,8 @@ def test_eval_cli_rejects_bad_gate_options_in_one_line(model, capsys):
         (["--gate-walkways"], "--gate-walkways: only with --gate-m"),
         (["--gate-check-command"], "--gate-check-command: only with --gate-m"),
         (["--gate-growth", "0.1"], "--gate-growth: only with --gate-m"),
+        (["--gate-cap-m", "0.3"], "--gate-cap-m: only with --gate-m"),
+        (["--gate-m", "0.3", "--gate-cap-m", "0"], "gate cap_m: must be > 0"),
         (["--gate-m", "0.3", "--gate-motions", "--gate-growth", "0.1"], "only with check_command"),
         (["--gate-m", "0.3", "--gate-check-command"], "check_command: only with motions"),
         (["--gate-outside-only"], "--gate-outside-only: only with --gate-m"),

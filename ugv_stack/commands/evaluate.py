@@ -60,6 +60,13 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="with --gate-motions: also act where the policy's own command, held, is not clear",
     )
     g.add_argument(
+        "--gate-cap-m",
+        type=float,
+        metavar="M",
+        help="with --gate-motions: motions clearer than this [m] count as equally clear, the "
+        "one ending nearest the sub-goal wins (0.5)",
+    )
+    g.add_argument(
         "--gate-growth",
         type=float,
         metavar="MPS",
@@ -122,9 +129,15 @@ def _policy_env_kwargs(a: argparse.Namespace) -> dict | None:
         "range_m": a.gate_range_m,
         "horizon_s": a.gate_horizon_s,
         "growth_mps": a.gate_growth,
+        "cap_m": a.gate_cap_m,
     }
     if a.gate_m is None:
-        flags = {"range_m": "range-m", "horizon_s": "horizon-s", "growth_mps": "growth"}
+        flags = {
+            "range_m": "range-m",
+            "horizon_s": "horizon-s",
+            "growth_mps": "growth",
+            "cap_m": "cap-m",
+        }
         given = [f"--gate-{flags[k]}" for k, v in opts.items() if v is not None]
         given += [
             f
