@@ -33,7 +33,8 @@ import numpy as np
 from ugv_stack.field import FieldMap
 from ugv_stack.policy.motions import (
     FIRST_COMMANDS,
-    command_clearance,
+    command_contact,
+    motion_contacts,
     motion_entries,
     motion_rule,
 )
@@ -51,7 +52,10 @@ class GateConfig:
     ``motions`` take the clearest motion instead of stopping, ``cap_m`` [m] beyond which
     motions count as equally clear, ``check_command`` also check the policy's own command,
     ``growth_mps`` [m/s] with check_command, a margin growing with the prediction time for the
-    estimates' velocity error (:func:`~ugv_stack.policy.motions.motion_entries`)."""
+    estimates' velocity error (:func:`~ugv_stack.policy.motions.motion_entries`);
+    ``latest_contact`` with check_command, rank the motions by their first predicted contact
+    before their clearance, and compare the command's the same way
+    (:func:`~ugv_stack.policy.motions.motion_rule`)."""
 
     clear_m: float = 0.3
     range_m: float = 3.5
@@ -62,6 +66,7 @@ class GateConfig:
     cap_m: float = 0.5
     check_command: bool = False
     growth_mps: float = 0.0
+    latest_contact: bool = False
 
     def __post_init__(self) -> None:
         for name, lo in (("clear_m", 0.0), ("range_m", 0.0), ("horizon_s", 0.0), ("cap_m", 0.0)):
@@ -78,11 +83,15 @@ class GateConfig:
                 "gate growth_mps: only with check_command (it widens the motions' and the "
                 "command's clearances)"
             )
+        if self.latest_contact is True and not self.check_command:
+            raise ValueError(
+                "gate latest_contact: only with check_command (it compares the command's contact)"
+            )
         if self.motions and self.outside_only:
             raise ValueError("gate motions: not with outside_only (motions act inside walkways)")
         if self.check_command and not self.motions:
             raise ValueError("gate check_command: only with motions (it picks among them)")
-        for name in ("walkways", "outside_only", "motions", "check_command"):
+        for name in ("walkways", "outside_only", "motions", "check_command", "latest_contact"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(
                     f"gate {name}: expected true or false, got {getattr(self, name)!r}"
@@ -162,21 +171,33 @@ class ConflictGate:
         along = self.walkways.follow if self.walkways is not None else None
         g = self.config.growth_mps
         pose = (float(xy[0]), float(xy[1]), float(yaw))
-        cmd = None
+        cmd = cmd_t = None
         if self.config.check_command:
-            cmd = command_clearance(
+            cmd, cmd_t = command_contact(
                 pose, v, w, positions, velocities, self.config.range_m, along, g
             )
         if drive >= self.config.clear_m and (cmd is None or cmd >= self.config.clear_m):
             return v, w, False  # motion_rule's first test, before the costly entries
-        e = motion_entries(
-            pose, positions, velocities, self.config.range_m, 1.0, along, self.field.clearance_at, g
-        )
+        range_m, clear_at = self.config.range_m, self.field.clearance_at
+        tc = None
+        if self.config.latest_contact:  # unclipped clearances [m] and first-contact times [s]
+            e, tc = motion_contacts(pose, positions, velocities, range_m, along, clear_at, g)
+        else:
+            e = motion_entries(pose, positions, velocities, range_m, 1.0, along, clear_at, g)
         sub = (pose[0], pose[1]) if subgoal is None else subgoal
         dx, dy = sub[0] - pose[0], sub[1] - pose[1]
         c, s = math.cos(yaw), math.sin(yaw)
         sub_rf = (c * dx + s * dy, -s * dx + c * dy)
-        k = motion_rule(drive, e, sub_rf, self.config.clear_m, self.config.cap_m, cmd)
+        k = motion_rule(
+            drive,
+            e,
+            sub_rf,
+            self.config.clear_m,
+            self.config.cap_m,
+            cmd,
+            tc,
+            cmd_t if tc is not None else None,
+        )
         if k is None:
             return v, w, False
         return float(FIRST_COMMANDS[k, 0]), float(FIRST_COMMANDS[k, 1]), True

@@ -228,6 +228,7 @@ def test_eval_cli_gate_reports_its_settings_and_where_people_were_met(model, cap
         "cap_m": 0.5,
         "check_command": False,
         "growth_mps": 0.0,
+        "latest_contact": False,
     }
     # Someone is always in sight and closer than 50 m: the gate holds the robot, except when
     # standing would be worse than driving on.
@@ -258,6 +259,11 @@ def test_eval_cli_rejects_bad_gate_options_in_one_line(model, capsys):
         (["--gate-check-command"], "--gate-check-command: only with --gate-m"),
         (["--gate-growth", "0.1"], "--gate-growth: only with --gate-m"),
         (["--gate-cap-m", "0.3"], "--gate-cap-m: only with --gate-m"),
+        (["--gate-latest-contact"], "--gate-latest-contact: only with --gate-m"),
+        (
+            ["--gate-m", "0.3", "--gate-motions", "--gate-latest-contact"],
+            "latest_contact: only with check_command",
+        ),
         (["--gate-m", "0.3", "--gate-cap-m", "0"], "gate cap_m: must be > 0"),
         (["--gate-m", "0.3", "--gate-motions", "--gate-growth", "0.1"], "only with check_command"),
         (["--gate-m", "0.3", "--gate-check-command"], "check_command: only with motions"),

@@ -3,6 +3,8 @@ prediction it can use, and the environment switch that leaves the observation as
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -114,6 +116,11 @@ def test_the_command_check_stops_a_policy_turning_on_the_spot_in_a_walkers_way()
             "gate growth_mps: expected a finite number >= 0",
         ),
         ({"growth_mps": float("inf")}, "gate growth_mps: expected a finite number >= 0"),
+        ({"motions": True, "latest_contact": True}, "gate latest_contact: only with check_comm"),
+        (
+            {"motions": True, "check_command": True, "latest_contact": 1},
+            "gate latest_contact: expected true or false",
+        ),
     ],
 )
 def test_gate_config_names_the_bad_value(kw, needle):
@@ -151,3 +158,26 @@ def test_the_gate_stops_the_robot_and_leaves_the_observation_alone():
     assert all(i["gate_stopped"] and i["cmd"] == (0.0, 0.0) for i in info)
     with pytest.raises(ValueError, match="gate must be a GateConfig"):
         FarmNavEnv(**kw, gate={"clear_m": 0.3})
+
+
+def test_latest_contact_turns_away_where_every_motion_touches_the_walker():
+    """A walker 1.5 m ahead coming head-on at 1.2 m/s: every motion is predicted to touch
+    them within 1-1.4 s, so clearances clipped at 0 tie and the plain rule drives straight on at
+    them; ranking by the first contact (then the unclipped clearance) curves away."""
+    from ugv_stack.field import field_from_dict
+    from ugv_stack.policy.motions import FIRST_COMMANDS, motion_contacts
+
+    open_field = field_from_dict({"name": "open", "size": [12.0, 6.0]})
+    path = np.column_stack([np.arange(3.1, 9.01, 0.1), np.full(60, 3.0)])
+    head_on = ([[4.5, 3.0]], [[-1.2, 0.0]])
+    clear, tc = motion_contacts((3.0, 3.0, 0.0), *head_on, 3.5, None, open_field.clearance_at)
+    assert np.isfinite(tc).all()  # no motion escapes within the horizon
+    cfg = GateConfig(clear_m=0.3, motions=True, check_command=True)
+    plain = ConflictGate(cfg, open_field)(0.22, 0.0, path, 0, (3.0, 3.0), *head_on, 0.0, (4.0, 3.0))
+    assert plain == (0.22, 0.0, True)  # straight at the walker: the tie goes to the sub-goal
+    latest = ConflictGate(replace(cfg, latest_contact=True), open_field)
+    v, w, over = latest(0.22, 0.0, path, 0, (3.0, 3.0), *head_on, 0.0, (4.0, 3.0))
+    k = [tuple(c) for c in FIRST_COMMANDS.tolist()].index((v, w))
+    assert over and w != 0.0
+    assert tc[k] == tc.max()  # among the latest to touch ...
+    assert clear[k] == clear[tc == tc.max()].max()  # ... the clearest

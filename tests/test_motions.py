@@ -24,6 +24,8 @@ from ugv_stack.policy.motions import (
     arc_path,
     best_motion,
     command_clearance,
+    command_contact,
+    motion_contacts,
     motion_entries,
     motion_paths,
     motion_rule,
@@ -182,6 +184,59 @@ def test_the_growth_margin_takes_growth_times_t_off_each_predicted_clearance():
         motion_entries(pose, [[2.2, 1.4]], [[-0.3, 0.1]], 3.5, 1.0, growth_mps=0.0),
         motion_entries(pose, [[2.2, 1.4]], [[-0.3, 0.1]], 3.5, 1.0),
     )
+
+
+def test_first_contact_times_say_when_each_motion_would_touch_the_walker():
+    pose = (1.0, 1.0, 0.0)
+    # A walker 2 m ahead coming at 1 m/s: straight on closes at 1.22 m/s, so the clearance
+    # (2 - 0.355 - 1.22 t) first drops below 0 at the step after t = 1.35 s (1.4 s); standing
+    # at 1 m/s: after 1.645 s (1.8 s); both unclipped and below zero at the horizon.
+    walker, vel = [[3.0, 1.0]], [[-1.0, 0.0]]
+    clear, tc = motion_contacts(pose, walker, vel, 3.5)
+    assert tc[STRAIGHT] == pytest.approx(1.4) and tc[STAND] == pytest.approx(1.8)
+    assert clear[STRAIGHT] < 0 and clear[STAND] < 0
+    # The entries are the same clearances, / norm and clipped to [0, 1].
+    np.testing.assert_array_equal(
+        motion_entries(pose, walker, vel, 3.5, 1.0), np.clip(clear, 0.0, 1.0)
+    )
+    # The held command's figures are those of the motion with the same arc.
+    c, t = command_contact(pose, 0.22, 0.0, walker, vel, 3.5)
+    assert (c, t) == (pytest.approx(clear[STRAIGHT]), pytest.approx(1.4))
+    assert c == command_clearance(pose, 0.22, 0.0, walker, vel, 3.5)
+    # Nobody seen: no contact; a motion into a plant: blocked at once.
+    nobody = motion_contacts(pose, np.zeros((0, 2)), np.zeros((0, 2)), 3.5)
+    assert np.isinf(nobody[0]).all() and np.isinf(nobody[1]).all()
+    assert command_contact(pose, 0.22, 0.0, np.zeros((0, 2)), np.zeros((0, 2)), 3.5) == (
+        math.inf,
+        math.inf,
+    )
+    plant = lambda x, y: np.where(x > 1.3, 0.0, 1.0)  # noqa: E731  (a wall at x = 1.3 m)
+    clear, tc = motion_contacts(pose, walker, vel, 3.5, clearance_at=plant)
+    assert tc[STRAIGHT] == 0.0 and clear[STRAIGHT] == -math.inf
+    assert tc[STAND] == pytest.approx(1.8)
+
+
+def test_where_every_motion_touches_someone_the_latest_contact_wins():
+    clear = np.full(MOTION_ENTRIES, -0.2)  # every motion touches: clipped entries would tie
+    tc = np.full(MOTION_ENTRIES, 1.0)
+    turn = MOTIONS.index((0.8, 2.0, 0.22, 0.0))
+    tc[turn] = 2.4
+    sub = (1.0, 0.0)
+    # Without the times the tie goes to the motion ending nearest the sub-goal: straight on.
+    assert best_motion(np.clip(clear, 0, 1), sub, 0.5)[0] == STRAIGHT
+    assert best_motion(clear, sub, 0.5, tc)[0] == turn
+    # Taken only if it touches later than the command, or as late and is clearer.
+    assert motion_rule(0.1, clear, sub, 0.3, 0.5, -0.3, tc, 1.0) == turn
+    assert motion_rule(0.1, clear, sub, 0.3, 0.5, -0.3, tc, 2.4) == turn  # as late, clearer
+    assert motion_rule(0.1, clear, sub, 0.3, 0.5, -0.1, tc, 2.4) is None  # as late, not
+    assert motion_rule(0.1, clear, sub, 0.3, 0.5, -0.3, tc, 2.8) is None  # later: kept
+    # Among motions with no contact at all, the clearance rule as before.
+    free = np.full(MOTION_ENTRIES, math.inf)
+    e = np.full(MOTION_ENTRIES, 0.1)
+    e[turn] = 0.6
+    assert motion_rule(0.1, e, sub, 0.3, 0.5, 0.05, free, math.inf) == turn
+    with pytest.raises(ValueError, match="contact_s needs command_m"):
+        motion_rule(0.1, e, sub, 0.3, 0.5, None, free, None)
 
 
 def test_the_rule_with_the_command_check_also_acts_where_only_the_command_is_not_clear():

@@ -60,6 +60,12 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="with --gate-motions: also act where the policy's own command, held, is not clear",
     )
     g.add_argument(
+        "--gate-latest-contact",
+        action="store_true",
+        help="with --gate-check-command: where every motion is predicted to touch someone, "
+        "take the one that touches latest (motions rank by first contact, then clearance)",
+    )
+    g.add_argument(
         "--gate-cap-m",
         type=float,
         metavar="M",
@@ -146,6 +152,7 @@ def _policy_env_kwargs(a: argparse.Namespace) -> dict | None:
                 ("--gate-outside-only", a.gate_outside_only),
                 ("--gate-motions", a.gate_motions),
                 ("--gate-check-command", a.gate_check_command),
+                ("--gate-latest-contact", a.gate_latest_contact),
             )
             if on
         ]
@@ -164,6 +171,7 @@ def _policy_env_kwargs(a: argparse.Namespace) -> dict | None:
             outside_only=a.gate_outside_only,
             motions=a.gate_motions,
             check_command=a.gate_check_command,
+            latest_contact=a.gate_latest_contact,
             **kw,
         )
     except ValueError as e:

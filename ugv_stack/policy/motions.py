@@ -93,6 +93,68 @@ def predicted_people(
     return np.concatenate(preds, axis=0)
 
 
+def _clearance_series(
+    paths: np.ndarray,
+    pose: tuple[float, float, float],
+    positions: np.ndarray,
+    velocities: np.ndarray,
+    people_range_m: float,
+    along: Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray | None] | None,
+    growth_mps: float,
+) -> np.ndarray | None:
+    """(K, T) predicted clearance [m] (centre distance less ``MOTION_RADIUS_M``, less
+    ``growth_mps * t``) of each of the paths (K, T, 2) [m] at t = 0, MOTION_DT_S, ... to the
+    nearest person seen within ``people_range_m`` of ``pose``; None with nobody seen."""
+    pos = np.asarray(positions, dtype=np.float64).reshape(-1, 2)
+    vel = np.asarray(velocities, dtype=np.float64).reshape(-1, 2)
+    d0 = np.hypot(pos[:, 0] - float(pose[0]), pos[:, 1] - float(pose[1]))
+    ok = np.isfinite(d0) & np.isfinite(vel).all(axis=1) & (d0 <= people_range_m)
+    if not ok.any():
+        return None
+    t = MOTION_DT_S * np.arange(paths.shape[1])
+    q = predicted_people(pos[ok], vel[ok], t, along)  # (P, T, 2)
+    dx = paths[:, None, :, 0] - q[None, :, :, 0]  # (K, P, T)
+    dy = paths[:, None, :, 1] - q[None, :, :, 1]
+    return (np.hypot(dx, dy) - growth_mps * t).min(axis=1) - MOTION_RADIUS_M
+
+
+def _first_contact_s(series: np.ndarray) -> np.ndarray:
+    """(K,) time [s] of the first step of each row of ``series`` (K, T) below 0; inf if none."""
+    hit = series < 0.0
+    return np.where(hit.any(axis=1), MOTION_DT_S * hit.argmax(axis=1), math.inf)
+
+
+def motion_contacts(
+    pose: tuple[float, float, float],
+    positions: np.ndarray,
+    velocities: np.ndarray,
+    people_range_m: float,
+    along: Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray | None] | None = None,
+    clearance_at: Callable[[np.ndarray, np.ndarray], np.ndarray] | None = None,
+    growth_mps: float = 0.0,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Per motion of :data:`MOTIONS` from ``pose`` (x [m], y [m], yaw [rad]), people as in
+    :func:`motion_entries`: (K,) the smallest predicted clearance [m] (inf with nobody seen;
+    -inf where the motion's first ``MOTION_STATIC_S`` comes closer than
+    ``MOTION_STATIC_CLEAR_M`` to a plant, stone or the fence) and (K,) the time [s] of its first
+    predicted contact (clearance below 0; inf where none, 0 where a plant blocks it)."""
+    paths = motion_paths(pose)  # (K, T, 2)
+    clear = np.full(MOTION_ENTRIES, math.inf)
+    contact = np.full(MOTION_ENTRIES, math.inf)
+    series = _clearance_series(
+        paths, pose, positions, velocities, people_range_m, along, growth_mps
+    )
+    if series is not None:
+        clear, contact = series.min(axis=1), _first_contact_s(series)
+    if clearance_at is not None:
+        n = int(round(MOTION_STATIC_S / MOTION_DT_S)) + 1
+        sc = np.asarray(clearance_at(paths[:, :n, 0], paths[:, :n, 1]), np.float64)
+        blocked = sc.reshape(MOTION_ENTRIES, n).min(axis=1) < MOTION_STATIC_CLEAR_M
+        clear = np.where(blocked, -math.inf, clear)
+        contact = np.where(blocked, 0.0, contact)
+    return clear, contact
+
+
 def motion_entries(
     pose: tuple[float, float, float],
     positions: np.ndarray,
@@ -110,25 +172,12 @@ def motion_entries(
     static clearance [m] (arrays): a motion that comes closer than ``MOTION_STATIC_CLEAR_M``
     within ``MOTION_STATIC_S`` gets 0. ``growth_mps`` [m/s]: the clearance at time t is taken
     ``growth_mps * t`` smaller, a margin for the estimates' velocity error (0: none, the
-    observation's)."""
-    paths = motion_paths(pose)  # (K, T, 2)
-    out = np.ones(MOTION_ENTRIES)
-    pos = np.asarray(positions, dtype=np.float64).reshape(-1, 2)
-    vel = np.asarray(velocities, dtype=np.float64).reshape(-1, 2)
-    d0 = np.hypot(pos[:, 0] - float(pose[0]), pos[:, 1] - float(pose[1]))
-    ok = np.isfinite(d0) & np.isfinite(vel).all(axis=1) & (d0 <= people_range_m)
-    if ok.any():
-        t = MOTION_DT_S * np.arange(paths.shape[1])
-        q = predicted_people(pos[ok], vel[ok], t, along)  # (P, T, 2)
-        dx = paths[:, None, :, 0] - q[None, :, :, 0]  # (K, P, T)
-        dy = paths[:, None, :, 1] - q[None, :, :, 1]
-        c = (np.hypot(dx, dy) - growth_mps * t).min(axis=(1, 2)) - MOTION_RADIUS_M
-        out = np.minimum(np.maximum(c / norm_m, 0.0), 1.0)
-    if clearance_at is not None:
-        n = int(round(MOTION_STATIC_S / MOTION_DT_S)) + 1
-        sc = np.asarray(clearance_at(paths[:, :n, 0], paths[:, :n, 1]), np.float64)
-        out = np.where(sc.reshape(MOTION_ENTRIES, n).min(axis=1) < MOTION_STATIC_CLEAR_M, 0.0, out)
-    return out
+    observation's). :func:`motion_contacts` gives the same clearances unclipped, with the
+    time of each motion's first predicted contact."""
+    clear, _ = motion_contacts(
+        pose, positions, velocities, people_range_m, along, clearance_at, growth_mps
+    )
+    return np.minimum(np.maximum(clear / norm_m, 0.0), 1.0)
 
 
 def arc_path(
@@ -146,6 +195,28 @@ def arc_path(
     return np.stack([x, y], axis=1)
 
 
+def command_contact(
+    pose: tuple[float, float, float],
+    v: float,
+    w: float,
+    positions: np.ndarray,
+    velocities: np.ndarray,
+    people_range_m: float,
+    along: Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray | None] | None = None,
+    growth_mps: float = 0.0,
+) -> tuple[float, float]:
+    """The smallest predicted clearance [m] (centre distance less ``MOTION_RADIUS_M``) to the
+    people seen within ``people_range_m`` while holding (v [m/s], w [rad/s]) from ``pose`` for
+    ``MOTION_HORIZON_S``, people predicted (and ``growth_mps`` applied) as in
+    :func:`motion_entries`, and the time [s] of the first predicted contact (clearance below
+    0); (inf, inf) with nobody seen."""
+    path = arc_path(pose, v, w)[None]
+    series = _clearance_series(path, pose, positions, velocities, people_range_m, along, growth_mps)
+    if series is None:
+        return math.inf, math.inf
+    return float(series.min()), float(_first_contact_s(series)[0])
+
+
 def command_clearance(
     pose: tuple[float, float, float],
     v: float,
@@ -156,34 +227,30 @@ def command_clearance(
     along: Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray | None] | None = None,
     growth_mps: float = 0.0,
 ) -> float:
-    """The smallest predicted clearance [m] (centre distance less ``MOTION_RADIUS_M``) to the
-    people seen within ``people_range_m`` while holding (v [m/s], w [rad/s]) from ``pose`` for
-    ``MOTION_HORIZON_S``, people predicted (and ``growth_mps`` applied) as in
-    :func:`motion_entries`; inf with nobody seen."""
-    path = arc_path(pose, v, w)
-    pos = np.asarray(positions, dtype=np.float64).reshape(-1, 2)
-    vel = np.asarray(velocities, dtype=np.float64).reshape(-1, 2)
-    d0 = np.hypot(pos[:, 0] - float(pose[0]), pos[:, 1] - float(pose[1]))
-    ok = np.isfinite(d0) & np.isfinite(vel).all(axis=1) & (d0 <= people_range_m)
-    if not ok.any():
-        return math.inf
-    t = MOTION_DT_S * np.arange(len(path))
-    q = predicted_people(pos[ok], vel[ok], t, along)
-    d = np.hypot(path[None, :, 0] - q[:, :, 0], path[None, :, 1] - q[:, :, 1]) - growth_mps * t
-    return float(d.min()) - MOTION_RADIUS_M
+    """The clearance [m] of :func:`command_contact` alone; inf with nobody seen."""
+    return command_contact(pose, v, w, positions, velocities, people_range_m, along, growth_mps)[0]
 
 
 def best_motion(
-    entries_m: np.ndarray, subgoal_rf: tuple[float, float], cap_m: float
+    entries_m: np.ndarray,
+    subgoal_rf: tuple[float, float],
+    cap_m: float,
+    contact_s: np.ndarray | None = None,
 ) -> tuple[int, float]:
     """The motion to take when the path ahead is not clear: the index of the largest clearance
     ``entries_m`` [m] (capped at ``cap_m``: beyond it they are all clear), ties broken by the
     motion ending nearest the sub-goal ``subgoal_rf`` (x, y) [m], robot frame; and its
-    clearance [m]."""
+    clearance [m]. With ``contact_s`` (:func:`motion_contacts`' first-contact times [s]) the
+    motions with the latest predicted contact (none: inf) come first, then the rule above:
+    where every motion is predicted to touch someone, clearances clipped at 0 cannot tell them
+    apart, but the one that touches latest leaves the most time to find a way out."""
     e = np.minimum(np.asarray(entries_m, np.float64), cap_m)
     end = ROBOT_FRAME_PATHS[:, -1, :2]
     miss = np.hypot(end[:, 0] - subgoal_rf[0], end[:, 1] - subgoal_rf[1])
     score = e * 100.0 - miss  # clearance first: 1 cm of it outweighs 1 m of progress
+    if contact_s is not None:
+        tc = np.asarray(contact_s, np.float64)
+        score = np.where(tc >= tc.max(), score, -math.inf)
     k = int(np.argmax(score))
     return k, float(entries_m[k])
 
@@ -195,14 +262,27 @@ def motion_rule(
     clear_m: float,
     cap_m: float,
     command_m: float | None = None,
+    contact_s: np.ndarray | None = None,
+    command_contact_s: float | None = None,
 ) -> int | None:
     """The motion teacher's decision: None (keep the policy's command) while driving the path
     on is predicted to keep ``clear_m`` [m] (``drive_m``), else the index of :func:`best_motion`
     if it is clearer than the path, else None. With ``command_m`` (the policy's own command's
     :func:`command_clearance`) that command must keep ``clear_m`` too, and the best motion must
     be clearer than it: a policy that turns on the spot where someone will walk is not kept
-    because the path would be clear. Shared by ``distill --motions`` and ``eval --gate-motions``."""
+    because the path would be clear. With ``contact_s`` and ``command_contact_s`` (the motions'
+    and the command's first predicted contact [s], :func:`motion_contacts`,
+    :func:`command_contact`; needs ``command_m``) motions rank by the latest contact first, and
+    the best one is taken if it touches later than the command, or as late and is clearer.
+    Shared by ``distill --motions`` and ``eval --gate-motions``."""
     if drive_m >= clear_m and (command_m is None or command_m >= clear_m):
         return None
+    if contact_s is not None:
+        if command_m is None or command_contact_s is None:
+            raise ValueError("motion_rule: contact_s needs command_m and command_contact_s")
+        k, clear = best_motion(entries_m, subgoal_rf, cap_m, contact_s)
+        tk = float(contact_s[k])
+        later = tk > command_contact_s
+        return k if later or (tk == command_contact_s and clear > command_m) else None
     k, clear = best_motion(entries_m, subgoal_rf, cap_m)
     return k if clear > (drive_m if command_m is None else command_m) else None
