@@ -20,26 +20,28 @@ import numpy as np
 RANGE_M = 3.5  # walkers this close to the robot count [m] (the LDS-01's range)
 ASSOC_M = 0.75  # a track this close to a walker is that walker's [m]
 RANGE_BINS_M = (0.0, 1.0, 2.0, 3.0, 3.5)  # miss rate per robot-to-walker distance bin [m]
+BEAM_BINS = ((0, 0), (1, 2), (3, 5), (6, 10_000))  # miss rate per count of beams on the walker
 LAGS = (1, 3, 5, 10)  # velocity-error autocorrelation at these lags [control ticks of 0.1 s]
 MAX_TICKS = 1200  # an episode stops after this many ticks (120 s) at the latest
 
 
 @dataclass
 class Samples:
-    """Per (tick, walker in range): episode, walker index, tick, distance [m], matched, and
-    the errors (NaN when missed)."""
+    """Per (tick, walker in range): episode, walker index, tick, distance [m], beams on the
+    walker (-1: not counted), and the errors (NaN when missed)."""
 
     episode: list[int] = field(default_factory=list)
     walker: list[int] = field(default_factory=list)
     tick: list[int] = field(default_factory=list)
     dist: list[float] = field(default_factory=list)
+    beams: list[int] = field(default_factory=list)
     pos_err: list[tuple[float, float]] = field(default_factory=list)
     vel_err: list[tuple[float, float]] = field(default_factory=list)
     ticks: int = 0
     false_tracks: int = 0
 
     def extend(self, other: Samples) -> None:
-        for k in ("episode", "walker", "tick", "dist", "pos_err", "vel_err"):
+        for k in ("episode", "walker", "tick", "dist", "beams", "pos_err", "vel_err"):
             getattr(self, k).extend(getattr(other, k))
         self.ticks += other.ticks
         self.false_tracks += other.false_tracks
@@ -56,9 +58,11 @@ def sample_tick(
     track_vel: np.ndarray,
     range_m: float = RANGE_M,
     assoc_m: float = ASSOC_M,
+    beams: np.ndarray | None = None,
 ) -> None:
     """Add one tick: true walkers ``people`` / ``people_vel`` (n, 2) and confirmed tracks
-    ``track_pos`` / ``track_vel`` (m, 2), field frame [m, m/s]."""
+    ``track_pos`` / ``track_vel`` (m, 2), field frame [m, m/s]; ``beams`` (n,) how many LiDAR
+    beams reach each walker (``FarmWorld.beams_on_people``), if counted."""
     s.ticks += 1
     rx, ry = robot_xy
     used: set[int] = set()
@@ -70,6 +74,7 @@ def sample_tick(
         s.walker.append(j)
         s.tick.append(tick)
         s.dist.append(d)
+        s.beams.append(int(beams[j]) if beams is not None else -1)
         nan = (math.nan, math.nan)
         if len(track_pos):
             e = np.hypot(track_pos[:, 0] - people[j, 0], track_pos[:, 1] - people[j, 1])
@@ -140,6 +145,19 @@ def summarise(s: Samples) -> dict:
         rate = float(1.0 - ok[b].mean()) if b.any() else None
         bins.append({"from_m": lo, "to_m": hi, "samples": int(b.sum()), "miss_rate": rate})
     runs = _miss_runs(key, ok)
+    nb = np.asarray(s.beams)
+    by_beams = []
+    for lo, hi in BEAM_BINS:
+        b = (nb >= lo) & (nb <= hi)
+        rate = float(1.0 - ok[b].mean()) if b.any() else None
+        by_beams.append(
+            {
+                "beams_from": lo,
+                "beams_to": hi,
+                "share": round(float(b.mean()), 4),
+                "miss_rate": None if rate is None else round(rate, 4),
+            }
+        )
 
     def stats(e: np.ndarray) -> dict:
         e = e[ok]
@@ -158,6 +176,9 @@ def summarise(s: Samples) -> dict:
         "ticks": s.ticks,
         "miss_rate": round(float(1.0 - ok.mean()), 4),
         "miss_rate_by_range": bins,
+        # Misses by how many beams reach the walker past the crops: 0 means hidden, no tracker
+        # could see them; only counted ticks (beams >= 0) fall in a bin.
+        "miss_rate_by_beams": by_beams,
         "mean_miss_run_ticks": round(float(np.mean(runs)), 2) if runs else 0.0,
         "position_error_m": stats(pe),
         "velocity_error_mps": stats(ve),
@@ -203,6 +224,7 @@ def run_episode(index: int, seed: int, policy, range_m: float, assoc_m: float) -
                 np.array([t.velocity for t in tracks], np.float64).reshape(-1, 2),
                 range_m,
                 assoc_m,
+                s.robot.world.beams_on_people(),
             )
     finally:
         s.close()

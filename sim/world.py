@@ -20,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from sim.lidar import LDS01, Lidar, LidarConfig
+from sim.lidar import LDS01, Lidar, LidarConfig, cast_rays
 from sim.people import Walkers
 from sim.randomization import DomainRandomization, Randomized
 from ugv_stack.errors import UserError
@@ -634,6 +634,33 @@ class FarmWorld:
             noise_std=self.dr.lidar_noise_std,
             dropout=self.dr.lidar_dropout,
         )
+
+    def beams_on_people(self) -> np.ndarray:
+        """(k,) per walker, how many of the scan's beams (the configured count, no noise or
+        dropout) hit that walker first, within range: 0 for someone the crops hide."""
+        P = self.people_positions()
+        if not len(P):
+            return np.zeros(0, dtype=np.int64)
+        x, y, yaw = self.scan_pose()
+        cfg = self.lidar.config
+        ang = cfg.beam_angles() + yaw
+        R = self.walkers.radii
+        c, r = np.vstack([self._static_c, P]), np.concatenate([self._static_r, R])
+        first = cast_rays((x, y), ang, c, r, self.field.size, cfg.range_max)
+        far = 1e4  # each walker alone, with the fence moved out of the way
+        out = np.zeros(len(P), dtype=np.int64)
+        for j in range(len(P)):
+            t = cast_rays(
+                (x + far, y + far),
+                ang,
+                P[j : j + 1] + far,
+                R[j : j + 1],
+                (2 * far,) * 2,
+                cfg.range_max,
+            )
+            seen = np.isfinite(t) & np.isfinite(first)
+            out[j] = int((np.abs(t[seen] - first[seen]) < 1e-9).sum())
+        return out
 
     def odometry(self, stamp: float) -> Odometry:
         """Wheel odometry (odom frame = the field frame at reset): drifts with slip and noise."""

@@ -70,6 +70,7 @@ def test_bench_tracker_cli_on_two_sil_episodes(tmp_path, capsys):
     assert r["model_noise"]["miss_p"] == 0.05
     assert (out / "tracker.png").stat().st_size > 0
     assert json.loads((out / "tracker.json").read_text())["samples"] == r["samples"]
+    assert sum(b["share"] for b in r["miss_rate_by_beams"]) == pytest.approx(1.0, abs=1e-3)
 
 
 @pytest.mark.parametrize(
@@ -80,3 +81,14 @@ def test_bench_tracker_rejects_bad_arguments_in_one_line(args, needle, capsys):
     rc = main(["bench", "tracker", "--workers", "1", *args])
     err = capsys.readouterr().err.strip().splitlines()
     assert rc == 2 and len(err) == 1 and needle in err[0]
+
+
+def test_misses_are_split_by_the_beams_that_reach_the_walker():
+    s = Samples()
+    people, vel = np.array([[1.0, 0.0], [2.0, 1.0]]), np.zeros((2, 2))
+    for t in range(10):  # the first walker is hidden (0 beams) and missed, the second seen
+        sample_tick(s, 0, t, (0.0, 0.0), people, vel, people[1:], vel[1:], beams=np.array([0, 9]))
+    by = {b["beams_from"]: b for b in summarise(s)["miss_rate_by_beams"]}
+    assert by[0]["miss_rate"] == 1.0 and by[0]["share"] == 0.5
+    assert by[6]["miss_rate"] == 0.0 and by[6]["share"] == 0.5
+    assert by[1]["miss_rate"] is None and by[1]["share"] == 0.0

@@ -115,3 +115,33 @@ def test_world_scan_sees_a_stone_from_the_scan_frame():
         expected = math.hypot(3.0 - (p.x + SCAN_OFFSET[0]), 2.0 - p.y) - 0.2
         assert abs(float(scan.ranges[0]) - expected) < 0.01
         assert abs(float(scan.ranges[0]) - 1.332) < 0.01
+
+
+def test_beams_on_people_counts_who_the_lidar_can_see():
+    """Two standing workers 2.2-2.8 m from the robot: one in the open, one behind a stone. The one
+    in the open takes the beams its 0.25 m body subtends (about 14 at 1 deg); the hidden one
+    none."""
+    fm = field_from_dict(
+        {
+            "name": "t",
+            "size": [8.0, 6.0],
+            "stones": [{"center": [3.0, 2.0], "radius": 0.4}],
+            "people": [
+                {"waypoints": [[4.0, 4.0], [4.0, 4.0]], "speed": 0.5, "loop": False},
+                {"waypoints": [[4.0, 1.0], [4.0, 1.0]], "speed": 0.5, "loop": False},
+            ],
+        }
+    )
+    with FarmWorld(fm, seed=0, mode="dynamic", lidar=NO_NOISE) as w:
+        w.reset(Pose2D(2.0, 3.0, 0.0))
+        people = w.people_positions()
+        beams = w.beams_on_people()
+        sx, sy, _ = w.scan_pose()
+        np.testing.assert_allclose(people, [[4.0, 4.0], [4.0, 1.0]], atol=1e-9)
+        for j, n in enumerate(beams):
+            d = math.hypot(people[j, 0] - sx, people[j, 1] - sy)
+            hidden = abs(people[j, 1] - 1.0) < 0.5  # the one behind the stone
+            if hidden:
+                assert n == 0
+            else:  # the angle the body subtends, in 1 deg beams
+                assert abs(n - math.degrees(2 * math.asin(0.25 / d))) <= 1.5

@@ -125,6 +125,13 @@ def _run(a: argparse.Namespace) -> int:
     for b in res["miss_rate_by_range"]:
         rate = "-" if b["miss_rate"] is None else f"{b['miss_rate']:.1%}"
         print(f"  {b['from_m']:g}-{b['to_m']:g} m: {rate} of {b['samples']}")
+    print("missed by LiDAR beams reaching the walker past the crops (0: hidden):")
+    for b in res["miss_rate_by_beams"]:
+        rate = "-" if b["miss_rate"] is None else f"{b['miss_rate']:.1%}"
+        hi = "+" if b["beams_to"] >= 10_000 else f"-{b['beams_to']}"
+        print(
+            f"  {b['beams_from']}{hi if b['beams_to'] != b['beams_from'] else ''} beams: {rate} of {b['share']:.1%} of the ticks"
+        )
     print(f"position error rms {pe['rms']} m, std x/y {pe['std_xy']} (model {mn['pos_sigma_m']})")
     print(
         f"velocity error rms {ve['rms']} m/s, std x/y {ve['std_xy']} (model {mn['vel_sigma_mps']})"
