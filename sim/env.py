@@ -103,7 +103,11 @@ from ugv_stack.perception.ekf import EstimatedState
 from ugv_stack.perception.scan import clean_scan, scan_sectors
 from ugv_stack.perception.tracker import PeopleTracker, Track
 from ugv_stack.planning import LOS_CLEARANCE_M, Grid, build_grid
-from ugv_stack.policy.motions import MOTION_ENTRIES, command_clearance, motion_entries
+from ugv_stack.policy.motions import (
+    MOTION_ENTRIES,
+    command_contact,
+    motion_observation,
+)
 from ugv_stack.policy.observation import (
     CONFLICT_ENTRIES,
     PERSON_SLOT,
@@ -233,6 +237,9 @@ class FarmNavEnv(gym.Env):
             low = np.concatenate([low, [0.0] * CONFLICT_ENTRIES])
             high = np.concatenate([high, [1.0] * CONFLICT_ENTRIES])
         if layout.motions:
+            low = np.concatenate([low, [-1.0 if layout.motion_contacts else 0.0] * MOTION_ENTRIES])
+            high = np.concatenate([high, [1.0] * MOTION_ENTRIES])
+        if layout.motion_contacts:
             low = np.concatenate([low, [0.0] * MOTION_ENTRIES])
             high = np.concatenate([high, [1.0] * MOTION_ENTRIES])
         self.observation_space = gym.spaces.Box(
@@ -456,20 +463,21 @@ class FarmNavEnv(gym.Env):
         if lay.conflict:
             tr = self._tracker
             cf = conflict_entries(lay, tr.path, tr.carrot_index, (pose.x, pose.y), *seen, along)
-        mo = None
+        mo = mc = None
         if lay.motions:
-            mo = motion_entries(
+            mo, mc = motion_observation(
                 (pose.x, pose.y, pose.yaw),
                 *seen,
                 lay.people_range_m,
                 lay.conflict_norm_m,
                 along,
                 self.field.clearance_at,
+                lay.motion_contacts,
             )
-        self._sensor_hist.append((sectors, dist, ang, people, ww, cf, mo))
-        s_obs, d_obs, a_obs, p_obs, w_obs, c_obs, m_obs = self._sensor_hist[0]  # latency: oldest
+        self._sensor_hist.append((sectors, dist, ang, people, ww, cf, mo, mc))
+        s_obs, d_obs, a_obs, p_obs, w_obs, c_obs, m_obs, t_obs = self._sensor_hist[0]  # latency
         obs = build_observation(
-            lay, s_obs, d_obs, a_obs, self._prev_action, p_obs, w_obs, c_obs, m_obs
+            lay, s_obs, d_obs, a_obs, self._prev_action, p_obs, w_obs, c_obs, m_obs, t_obs
         )
         gd = math.hypot(task.goal[0] - pose.x, task.goal[1] - pose.y)
         info.update(
@@ -501,13 +509,18 @@ class FarmNavEnv(gym.Env):
         estimates (this step's, before the layout's latency) of holding (v [m/s], w [rad/s])
         from the true pose (``ugv_stack.policy.motions.command_clearance``; along the walkways
         too where the layout predicts so); inf when the layout has no people entries."""
+        return self.command_contact(v, w)[0]
+
+    def command_contact(self, v: float, w: float) -> tuple[float, float]:
+        """:meth:`command_clearance` and the time [s] of the first predicted contact
+        (``ugv_stack.policy.motions.command_contact``); (inf, inf) without people entries."""
         seen = self._seen_now
         if seen is None:
-            return math.inf
+            return math.inf, math.inf
         p = self.world.true_pose()
         wk = self._walkways(self.field) if self.layout.conflict_walkways else None
         along = wk.follow if wk is not None else None
-        return command_clearance((p.x, p.y, p.yaw), v, w, *seen, self.layout.people_range_m, along)
+        return command_contact((p.x, p.y, p.yaw), v, w, *seen, self.layout.people_range_m, along)
 
     def _take_scan(self) -> None:
         """The LiDAR scan of now; with ``people_estimates="tracker"`` also the tracker's update."""

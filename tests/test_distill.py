@@ -25,7 +25,7 @@ from ugv_stack.policy.distill import (
     teacher_action,
 )
 from ugv_stack.policy.nets import Actor
-from ugv_stack.policy.observation import DEFAULT_LAYOUT
+from ugv_stack.policy.observation import DEFAULT_LAYOUT, ObservationLayout
 from ugv_stack.policy.onnx_runner import OnnxPolicy
 
 LAY = student_layout(DEFAULT_LAYOUT)
@@ -142,21 +142,29 @@ def test_a_small_distillation_exports_and_loads_in_the_runtime(tmp_path, capsys,
     assert 0.0 <= v <= 0.22 and -2.0 <= w <= 2.0
 
 
-def test_a_small_motion_distillation_exports_layout_six_for_the_runtime(tmp_path, capsys):
+@pytest.mark.parametrize(
+    "extra, version",
+    [([], 6), (["--check-command", "--latest-contact"], 7)],
+)
+def test_a_small_motion_distillation_exports_its_layout_for_the_runtime(
+    tmp_path, capsys, extra, version
+):
     out = tmp_path / "run"
-    args = ["distill", "--motions", "--hidden", "160,160", "--out", str(out)]
+    args = ["distill", "--motions", "--hidden", "160,160", "--out", str(out), *extra]
     args += ["--field", "deploy/fields/demo_field.yaml", "--episodes", "2", "--rounds", "1"]
     args += ["--epochs", "1", "--workers", "1", "--json"]
     assert main(args) == 0
     res = json.loads(capsys.readouterr().out)
-    assert res["layout_version"] == 6 and res["warm_start"] is True
+    assert res["layout_version"] == version and res["warm_start"] is True
     onnx = tmp_path / "student.onnx"
     assert main(["export", str(out / "student.pt"), "--out", str(onnx)]) == 0
     card = read_card(onnx)
-    assert card["observation"]["version"] == 6 and card["observation"]["motions"] is True
+    assert card["observation"]["version"] == version and card["observation"]["motions"] is True
+    assert card["observation"]["motion_contacts"] is (version == 7)
     assert card["training"]["hyperparameters"]["hidden"] == [160, 160]
-    lay6 = student_layout(DEFAULT_LAYOUT, motions=True)
-    v, w = OnnxPolicy(onnx)(np.zeros(lay6.size, np.float32))
+    lay = student_layout(DEFAULT_LAYOUT, motions=True, contacts=version == 7)
+    check_layout(card, runtime_layout(ObservationLayout.from_dict(card["observation"])))
+    v, w = OnnxPolicy(onnx)(np.zeros(lay.size, np.float32))
     assert 0.0 <= v <= 0.22 and -2.0 <= w <= 2.0
 
 
@@ -169,6 +177,7 @@ def test_a_small_motion_distillation_exports_layout_six_for_the_runtime(tmp_path
         (["--rounds", "-1"], "--rounds: must be >= 0"),
         (["--gate-m", "nan"], "--gate-m: must be a finite number > 0"),
         (["--check-command"], "--check-command: only with --motions"),
+        (["--motions", "--latest-contact"], "--latest-contact: only with --check-command"),
         (["--teacher", "nope.onnx"], "--teacher: nope.onnx: model file not found"),
         (["--field", "{tmp}/goals.yaml"], "goals.yaml: size: missing"),
     ],

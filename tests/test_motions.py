@@ -15,6 +15,7 @@ from ugv_stack.policy.card import check_layout, runtime_layout
 from ugv_stack.policy.distill import student_layout, teacher_action
 from ugv_stack.policy.heuristic import HeadingPolicy
 from ugv_stack.policy.motions import (
+    CONTACT_NORM_S,
     FIRST_COMMANDS,
     MOTION_ENTRIES,
     MOTION_HORIZON_S,
@@ -25,8 +26,11 @@ from ugv_stack.policy.motions import (
     best_motion,
     command_clearance,
     command_contact,
+    contact_entries,
+    contact_times,
     motion_contacts,
     motion_entries,
+    motion_observation,
     motion_paths,
     motion_rule,
 )
@@ -34,6 +38,7 @@ from ugv_stack.policy.observation import DEFAULT_LAYOUT, ObservationLayout, buil
 
 LAY5 = DEFAULT_LAYOUT.with_walkway().with_conflict(True, walkways=True)
 LAY6 = LAY5.with_motions()
+LAY7 = LAY6.with_motion_contacts()
 STRAIGHT = MOTIONS.index((0.0, 0.0, 0.22, 0.0))
 STAND = MOTIONS.index((0.0, 0.0, 0.0, 0.0))
 
@@ -137,6 +142,51 @@ def test_layout_six_adds_the_motion_entries_after_the_conflict_entries():
     assert student_layout(DEFAULT_LAYOUT, motions=True) == LAY6
 
 
+def test_layout_seven_signs_the_motion_entries_and_adds_their_contact_times():
+    assert LAY7.version == 7 and LAY7.motions and LAY7.motion_contacts
+    assert LAY7.size == LAY6.size + MOTION_ENTRIES and LAY7.contact_offset == LAY6.size
+    assert LAY7.with_motion_contacts(False) == LAY6 and LAY7.with_motions(False) == LAY5
+    assert LAY5.with_motion_contacts() == LAY7  # the motion entries come with them
+    assert LAY7.with_people(2).version == 7
+    check_layout({"observation": LAY7.to_dict()}, runtime_layout(LAY7))
+    with pytest.raises(ModelError, match="motion_contacts needs the motion entries"):
+        runtime_layout(ObservationLayout(**{**LAY5.to_dict(), "motion_contacts": True}))
+    with pytest.raises(ModelError, match="motion_contacts must be true or false"):
+        runtime_layout(ObservationLayout(**{**LAY7.to_dict(), "motion_contacts": 1}))
+    with pytest.raises(ModelError, match="version is 7 in the card, the runtime produces 6"):
+        check_layout({"observation": LAY7.to_dict()}, LAY6)
+    # Signed motion entries in [-1, 1], contact entries in [0, 1]; None: nobody, no contact.
+    m = np.linspace(-2.0, 2.0, MOTION_ENTRIES)
+    obs = build_observation(LAY7, np.ones(40), 1.0, 0.0, motions=m)
+    mo = obs[LAY7.motion_offset : LAY7.contact_offset]
+    assert mo.min() == -1.0 and mo.max() == 1.0 and (mo < 0).sum() == (m < 0).sum()
+    assert obs[LAY7.contact_offset :].tolist() == [1.0] * MOTION_ENTRIES
+    assert (
+        build_observation(LAY6, np.ones(40), 1.0, 0.0, motions=m)[LAY6.motion_offset :].min() == 0
+    )
+    with pytest.raises(ValueError, match=f"expected {MOTION_ENTRIES} contact entries"):
+        build_observation(LAY7, np.ones(40), 1.0, 0.0, contacts=np.ones(3))
+    assert student_layout(DEFAULT_LAYOUT, motions=True, contacts=True) == LAY7
+    # Contact times survive the float32 observation on the prediction's 0.2 s steps.
+    t = np.append(0.2 * np.array([0, 1, 7, 15]), math.inf)  # as motion_contacts makes them
+    e = contact_entries(t).astype(np.float32)
+    assert e[-1] == 1.0 and e[3] == pytest.approx(3.0 / CONTACT_NORM_S) and e[3] < 1.0
+    np.testing.assert_array_equal(contact_times(e), t)
+
+
+def test_motion_observation_is_the_entries_of_either_layout():
+    pose, walker, vel = (1.0, 1.0, 0.0), [[3.0, 1.0]], [[-1.0, 0.0]]
+    e6, none = motion_observation(pose, walker, vel, 3.5, 1.0, None, None, False)
+    assert none is None
+    np.testing.assert_array_equal(e6, motion_entries(pose, walker, vel, 3.5, 1.0))
+    e7, c7 = motion_observation(pose, walker, vel, 3.5, 1.0, None, None, True)
+    clear, tc = motion_contacts(pose, walker, vel, 3.5)
+    np.testing.assert_array_equal(np.clip(e7, 0.0, 1.0), e6)
+    np.testing.assert_allclose(e7, np.clip(clear, -1.0, 1.0))
+    np.testing.assert_array_equal(contact_times(c7), tc)
+    assert (e7 < 0).any()  # the walker is close enough for overlaps to show
+
+
 def _obs6(drive_m: float, motions_m: np.ndarray, goal=(1.0, 0.0)) -> np.ndarray:
     o = np.zeros(LAY6.size, np.float32)
     o[40], o[41] = goal[0] / 3.5, goal[1] / math.pi
@@ -157,6 +207,28 @@ def test_the_motion_teacher_keeps_the_policy_unless_the_path_is_not_clear_and_a_
     e[turn] = 0.08
     a, over = teacher_action(_obs6(0.1, e), go, LAY6, 0.3)  # nothing clearer than the path
     assert not over and a.tolist() == go.tolist()
+
+
+def test_the_layout_seven_teacher_applies_the_latest_contact_rule_from_the_observation():
+    go = np.array([0.8, -0.2], np.float32)
+    turn = MOTIONS.index((0.8, 2.0, 0.22, 0.0))
+    clear = np.full(MOTION_ENTRIES, -0.2)
+    tc = np.full(MOTION_ENTRIES, 1.0)
+    tc[turn] = 2.4
+    o = np.zeros(LAY7.size, np.float32)
+    o[40], o[41] = 1.0 / 3.5, 0.0
+    o[LAY7.conflict_offset : LAY7.conflict_offset + 2] = (0.1, 0.5)
+    o[LAY7.motion_offset : LAY7.contact_offset] = clear
+    o[LAY7.contact_offset :] = contact_entries(tc)
+    want = motion_rule(0.1, clear, (1.0, 0.0), 0.3, 0.5, -0.3, tc, 1.0)
+    assert want == turn
+    a, over = teacher_action(o, go, LAY7, 0.3, 0.5, -0.3, 1.0)
+    assert over and a.tolist() == [-1.0, 1.0]  # the turn in place, as the rule says
+    # The command touches later than any motion: kept. Without its contact time: the plain
+    # rule on the same entries (which all tie at or below 0 and so keep the command too).
+    assert teacher_action(o, go, LAY7, 0.3, 0.5, -0.3, 2.8) == (pytest.approx(go), False)
+    a, over = teacher_action(o, go, LAY7, 0.3, 0.5, -0.3, None)
+    assert over == (motion_rule(0.1, clear, (1.0, 0.0), 0.3, 0.5, -0.3) is not None)
 
 
 def test_a_held_command_is_predicted_as_the_motion_of_the_same_arc():
@@ -280,31 +352,62 @@ def test_the_simulator_fills_the_motion_entries_without_changing_the_rest():
     assert min(low) < 1.0  # a person or a plant came near some motion
 
 
-class _Recorder:
-    """The heading heuristic on a v6 observation; records the motion entries and what
-    :func:`motion_entries` gives on the runtime's own tracks, pose and grid at that moment."""
+def test_the_simulator_fills_layout_seven_consistently_with_layout_six():
+    from sim.env import FarmNavEnv
 
-    def __init__(self) -> None:
-        self.layout = LAY6
+    demo = "deploy/fields/demo_field.yaml"
+    a = FarmNavEnv(mode="dynamic", field=demo, layout=LAY6)
+    b = FarmNavEnv(mode="dynamic", field=demo, layout=LAY7)
+    oa, _ = a.reset(seed=3)
+    ob, _ = b.reset(seed=3)
+    assert b.observation_space.shape == (LAY7.size,)
+    touched = False
+    for _ in range(150):
+        assert b.observation_space.contains(ob)
+        np.testing.assert_array_equal(oa[: LAY6.motion_offset], ob[: LAY6.motion_offset])
+        signed, tc = ob[LAY7.motion_offset : LAY7.contact_offset], ob[LAY7.contact_offset :]
+        np.testing.assert_array_equal(oa[LAY6.motion_offset :], np.clip(signed, 0.0, 1.0))
+        assert (tc[signed > 0] == 1.0).all()  # clear motions: no contact predicted
+        assert (tc[signed <= -1.0] < 1.0).all()  # blocked ones: at once
+        touched |= bool((tc < 1.0).any())
+        act = np.array([0.6, 0.1], np.float32)
+        oa, _, ta, ra, _ = a.step(act)
+        ob, _, tb, rb, _ = b.step(act)
+        if ta or ra or tb or rb:
+            break
+    a.close()
+    b.close()
+    assert touched
+
+
+class _Recorder:
+    """The heading heuristic on a v6 (or v7) observation; records the motion entries (and
+    contact entries) and what :func:`motion_observation` gives on the runtime's own tracks,
+    pose and grid at that moment."""
+
+    def __init__(self, layout=LAY6) -> None:
+        self.layout = layout
         self.rt = None
         self.pairs: list[tuple[np.ndarray, np.ndarray]] = []
-        self._drive = HeadingPolicy(LAY6)
+        self._drive = HeadingPolicy(layout)
 
     def __call__(self, obs):
         from ugv_stack.safety.walkways import Walkways
 
-        rt = self.rt
+        rt, lay = self.rt, self.layout
         pose, pos, vel = runtime_view(rt)
-        want = motion_entries(
+        mo, mc = motion_observation(
             (pose.x, pose.y, pose.yaw),
             pos,
             vel,
-            LAY6.people_range_m,
-            LAY6.conflict_norm_m,
+            lay.people_range_m,
+            lay.conflict_norm_m,
             Walkways(rt.field.people).follow,
             rt.field.clearance_at,
+            lay.motion_contacts,
         )
-        self.pairs.append((np.array(obs[LAY6.motion_offset :]), want.astype(np.float32)))
+        want = mo if mc is None else np.concatenate([mo, mc])
+        self.pairs.append((np.array(obs[lay.motion_offset :]), want.astype(np.float32)))
         return self._drive(obs)
 
 
@@ -317,3 +420,13 @@ def test_runtime_fills_the_motion_entries_from_its_tracks_pose_and_grid():
     assert len(got) > 50
     np.testing.assert_allclose(got, want, atol=1e-6)
     assert got.min() < 1.0  # the person was tracked and came near some motion
+
+
+def test_runtime_fills_layout_seven_as_the_rule_computes_it():
+    pol = _Recorder(LAY7)
+    drive_across_the_walker(pol)
+    got = np.array([p[0] for p in pol.pairs])
+    want = np.array([p[1] for p in pol.pairs])
+    assert len(got) > 50 and got.shape[1] == 2 * MOTION_ENTRIES
+    np.testing.assert_allclose(got, want, atol=1e-6)
+    assert got[:, :MOTION_ENTRIES].min() < 1.0  # the person came near some motion

@@ -61,7 +61,7 @@ from ugv_stack.planning import (
     path_length,
     subgoal_in_sight,
 )
-from ugv_stack.policy.motions import motion_entries
+from ugv_stack.policy.motions import motion_observation
 from ugv_stack.policy.observation import (
     DEFAULT_LAYOUT,
     ObservationLayout,
@@ -608,7 +608,7 @@ class Runtime:
             subgoal = (float(carrot[0]), float(carrot[1]))
             gd, ga = goal_in_robot_frame(pose, subgoal)
             lay = self.layout
-            people = ww = cf = mo = None
+            people = ww = cf = mo = mc = None
             if lay.people_k or lay.conflict or lay.motions:
                 pos = np.array([t.position for t in tracks]).reshape(-1, 2)
                 vel = np.array([t.velocity for t in tracks]).reshape(-1, 2)
@@ -620,7 +620,7 @@ class Runtime:
                         lay, g.path, g.progress, (pose.x, pose.y), pos, vel, along
                     )
                 if lay.motions:
-                    mo = motion_entries(
+                    mo, mc = motion_observation(
                         (pose.x, pose.y, pose.yaw),
                         pos,
                         vel,
@@ -628,11 +628,12 @@ class Runtime:
                         lay.conflict_norm_m,
                         along,
                         self.field.clearance_at,
+                        lay.motion_contacts,
                     )
             if lay.walkway:
                 ww = walkway_entries(lay, g.path, g.progress, (pose.x, pose.y), self._in_walkway)
             obs = build_observation(
-                lay, self.sectors.minima, gd, ga, self.prev_action, people, ww, cf, mo
+                lay, self.sectors.minima, gd, ga, self.prev_action, people, ww, cf, mo, mc
             )
             stages["observe_us"] = (self.clock() - t) * 1e6
             t = self.clock()

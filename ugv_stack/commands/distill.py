@@ -62,6 +62,13 @@ def register(sub: argparse._SubParsersAction) -> None:
         "predicted to come too close to someone (eval --gate-check-command)",
     )
     p.add_argument(
+        "--latest-contact",
+        action="store_true",
+        help="with --check-command: where every motion is predicted to touch someone, the "
+        "teacher takes the one that touches latest (eval --gate-latest-contact); the student "
+        "sees signed motion entries and their contact times (layout 7)",
+    )
+    p.add_argument(
         "--people-estimates",
         choices=["model", "tracker"],
         default="model",
@@ -95,6 +102,7 @@ def _run(a: argparse.Namespace) -> int:
         field=a.field,
         people_estimates=a.people_estimates,
         check_command=a.check_command,
+        latest_contact=a.latest_contact,
     )
     command = "ugv-stack " + " ".join(shlex.quote(x) for x in sys.argv[1:])
     res = distill(cfg, Path(a.out), command, progress=not (a.no_progress or a.json))

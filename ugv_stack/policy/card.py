@@ -81,6 +81,15 @@ def runtime_layout(card_lay: ObservationLayout, where: str = "model card") -> Ob
             f"{where}: observation layout: motions needs the conflict entries (their people "
             "range and normalisation)"
         )
+    mc = card_lay.motion_contacts
+    if not isinstance(mc, bool):
+        raise ModelError(
+            f"{where}: observation layout: motion_contacts must be true or false, got {mc!r}"
+        )
+    if mc and not mo:
+        raise ModelError(
+            f"{where}: observation layout: motion_contacts needs the motion entries (motions)"
+        )
     if not cf:
         return lay
     for name, hi in CONFLICT_LIMITS.items():
@@ -95,7 +104,8 @@ def runtime_layout(card_lay: ObservationLayout, where: str = "model card") -> Ob
             f"{where}: observation layout: conflict_walkways must be true or false, got {cw!r}"
         )
     conf = {k: float(getattr(card_lay, k)) for k in CONFLICT_LIMITS}
-    return replace(lay.with_conflict(True, walkways=cw).with_motions(mo), **conf)
+    lay = lay.with_conflict(True, walkways=cw).with_motions(mo).with_motion_contacts(mc)
+    return replace(lay, **conf)
 
 
 def check_layout(card: dict, expected: ObservationLayout, where: str = "model card") -> None:

@@ -39,7 +39,7 @@ import torch
 
 from ugv_stack.errors import UserError
 from ugv_stack.policy.card import check_layout, runtime_layout
-from ugv_stack.policy.motions import FIRST_COMMANDS, MOTION_ENTRIES, motion_rule
+from ugv_stack.policy.motions import FIRST_COMMANDS, MOTION_ENTRIES, contact_times, motion_rule
 from ugv_stack.policy.nets import Actor
 from ugv_stack.policy.observation import ObservationLayout, conflict_says_stop, twist_to_action
 from ugv_stack.policy.splits import TRAIN_FIELD_SEEDS
@@ -73,6 +73,8 @@ class DistillConfig:
     people_estimates: str = "model"  # the observation's people: "model" or "tracker" (FarmNavEnv)
     check_command: bool = False  # motion teacher: also act where the policy's own command is not
     # clear (motions.motion_rule's command_m)
+    latest_contact: bool = False  # with check_command: rank motions by their first predicted
+    # contact, then their signed clearance (layout 7; eval --gate-latest-contact)
 
     def validate(self) -> None:
         for name in ("episodes", "epochs", "batch_size", "workers"):
@@ -94,6 +96,10 @@ class DistillConfig:
             raise UserError(f"--teacher: {self.teacher}: model file not found")
         if self.check_command and not self.motions:
             raise UserError("--check-command: only with --motions (the motion teacher's)")
+        if self.latest_contact and not self.check_command:
+            raise UserError(
+                "--latest-contact: only with --check-command (it compares the command's)"
+            )
         if self.people_estimates not in ("model", "tracker"):
             raise UserError(
                 f"--people-estimates: 'model' or 'tracker', got {self.people_estimates!r}"
@@ -106,13 +112,17 @@ class DistillConfig:
             load_field(self.field)
 
 
-def student_layout(teacher: ObservationLayout, motions: bool = False) -> ObservationLayout:
+def student_layout(
+    teacher: ObservationLayout, motions: bool = False, contacts: bool = False
+) -> ObservationLayout:
     """The teacher's layout plus walkway entries and walkway-aware conflict entries (version 5)
-    and, with ``motions``, the motion entries (version 6); the teacher's observation is its first
-    ``teacher.size`` entries."""
+    and, with ``motions``, the motion entries (version 6), with ``contacts`` signed and with
+    their contact times (version 7); the teacher's observation is its first ``teacher.size``
+    entries."""
     if teacher.conflict:
         raise UserError("--teacher: its observation has conflict entries already; distil adds them")
-    return teacher.with_walkway(True).with_conflict(True, walkways=True).with_motions(motions)
+    lay = teacher.with_walkway(True).with_conflict(True, walkways=True).with_motions(motions)
+    return lay.with_motion_contacts(True) if contacts else lay
 
 
 def teacher_action(
@@ -122,18 +132,26 @@ def teacher_action(
     gate_m: float,
     cap_m: float = 0.5,
     command_m: float | None = None,
+    command_contact_s: float | None = None,
 ) -> tuple[np.ndarray, bool]:
     """The teacher's normalised action for the student's observation ``obs`` given the
     policy's own (normalised) action on its part of it: (action, overridden). Layout 5: the
     outside-walkway stop rule; layout 6: the clearest motion where the path is not clear (or,
-    given ``command_m`` [m], the policy's command's predicted clearance, where that is not)."""
+    given ``command_m`` [m], the policy's command's predicted clearance, where that is not);
+    layout 7 with ``command_contact_s`` [s] (the command's first predicted contact): the same,
+    motions ranked by their first contact first (``motions.motion_rule``'s contact_s)."""
     drive, stand = obs[lay.conflict_offset : lay.conflict_offset + 2] * lay.conflict_norm_m
     if lay.motions:
         e = obs[lay.motion_offset : lay.motion_offset + MOTION_ENTRIES] * lay.conflict_norm_m
         n = lay.n_sectors
         dist, ang = float(obs[n]) * lay.goal_dist_norm_m, float(obs[n + 1]) * math.pi
         sub = (dist * math.cos(ang), dist * math.sin(ang))
-        k = motion_rule(float(drive), e, sub, gate_m, cap_m, command_m)
+        tc = None
+        if lay.motion_contacts and command_contact_s is not None:
+            o = lay.contact_offset
+            tc = contact_times(obs[o : o + MOTION_ENTRIES])
+        ct = command_contact_s if tc is not None else None
+        k = motion_rule(float(drive), e, sub, gate_m, cap_m, command_m, tc, ct)
         if k is None:
             return policy_action.astype(np.float32), False
         return twist_to_action(*FIRST_COMMANDS[k], lay), True
@@ -213,8 +231,12 @@ def _episodes(args) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[str]]:
         while True:
             v, w = teacher(obs[: tl.size])
             pa = np.array([2.0 * v / tl.v_max - 1.0, w / tl.w_max], np.float32)
-            cm = env.command_clearance(v, w) if cfg.check_command else None
-            label, stopped = teacher_action(obs, pa, lay, cfg.gate_m, cfg.cap_m, cm)
+            cm = ct = None
+            if cfg.check_command:
+                cm, ct = env.command_contact(v, w)
+            if not cfg.latest_contact:
+                ct = None
+            label, stopped = teacher_action(obs, pa, lay, cfg.gate_m, cfg.cap_m, cm, ct)
             if student is None:
                 act = label
             else:
@@ -295,7 +317,7 @@ def distill(cfg: DistillConfig, out: Path, command: str = "", progress: bool = T
 
     cfg.validate()
     teacher = OnnxPolicy(cfg.teacher, expected_layout=None)
-    lay = student_layout(teacher.layout, cfg.motions)
+    lay = student_layout(teacher.layout, cfg.motions, cfg.latest_contact)
     check_layout({"observation": lay.to_dict()}, runtime_layout(lay, "student layout"))
     tcard = read_card(cfg.teacher)
     out.mkdir(parents=True, exist_ok=True)

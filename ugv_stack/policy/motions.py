@@ -40,6 +40,7 @@ MOTION_STATIC_CLEAR_M = (
     0.16  # robot centre to plant / stone surface: bounding circle 0.125 m + 3.5 cm
 )
 MOTION_RADIUS_M = 0.355  # person (0.25 m) + robot footprint (0.105 m) [m]
+CONTACT_NORM_S = MOTION_HORIZON_S + MOTION_DT_S  # contact entries: t / this, 1 = none [s]
 
 
 def _robot_frame_paths(horizon_s: float = MOTION_HORIZON_S, dt: float = MOTION_DT_S) -> np.ndarray:
@@ -193,6 +194,47 @@ def arc_path(
     x = x0 + v / w * (np.sin(yaw) - math.sin(th))
     y = y0 - v / w * (np.cos(yaw) - math.cos(th))
     return np.stack([x, y], axis=1)
+
+
+def signed_entries(clear_m: np.ndarray, norm_m: float) -> np.ndarray:
+    """Layout 7's motion entries: :func:`motion_contacts`' clearances / ``norm_m``, clipped to
+    [-1, 1] (below 0: the predicted overlap; -1 blocked by a plant; 1 nobody seen)."""
+    return np.minimum(np.maximum(np.asarray(clear_m, np.float64) / norm_m, -1.0), 1.0)
+
+
+def contact_entries(contact_s: np.ndarray) -> np.ndarray:
+    """Layout 7's contact entries: :func:`motion_contacts`' first-contact times [s] /
+    ``CONTACT_NORM_S``, in [0, 1) where a contact is predicted, 1 where none is."""
+    t = np.asarray(contact_s, np.float64)
+    return np.where(np.isfinite(t), np.minimum(np.maximum(t, 0.0) / CONTACT_NORM_S, 1.0), 1.0)
+
+
+def contact_times(entries: np.ndarray) -> np.ndarray:
+    """The first-contact times [s] back from :func:`contact_entries` (inf for none), on the
+    prediction's MOTION_DT_S steps (a float32 observation rounds them)."""
+    e = np.asarray(entries, np.float64)
+    t = np.round(e * CONTACT_NORM_S / MOTION_DT_S) * MOTION_DT_S
+    return np.where(t >= CONTACT_NORM_S - 0.5 * MOTION_DT_S, math.inf, t)
+
+
+def motion_observation(
+    pose: tuple[float, float, float],
+    positions: np.ndarray,
+    velocities: np.ndarray,
+    people_range_m: float,
+    norm_m: float,
+    along: Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray | None] | None,
+    clearance_at: Callable[[np.ndarray, np.ndarray], np.ndarray] | None,
+    contacts: bool,
+) -> tuple[np.ndarray, np.ndarray | None]:
+    """The observation's motion entries and, with ``contacts`` (layout 7), signed, with the
+    contact entries; what the simulator and the runtime both fill (arguments as
+    :func:`motion_entries`)."""
+    if not contacts:
+        e = motion_entries(pose, positions, velocities, people_range_m, norm_m, along, clearance_at)
+        return e, None
+    clear, tc = motion_contacts(pose, positions, velocities, people_range_m, along, clearance_at)
+    return signed_entries(clear, norm_m), contact_entries(tc)
 
 
 def command_contact(

@@ -21,7 +21,11 @@ then, with ``conflict`` [0,1]  predicted clearance [m] between the robot and the
                              ``conflict_horizon_s``, / ``conflict_norm_m`` (1: none closer)
 then, with ``motions``  [0,1]  per motion of ``motions.MOTIONS``: predicted clearance [m] to
 (``MOTION_ENTRIES``)         the people / ``conflict_norm_m``, 0 where it would pass too close
-                             to a plant or stone (``ugv_stack.policy.motions``)
+                             to a plant or stone (``ugv_stack.policy.motions``); with
+                     [-1,1]  ``motion_contacts`` signed: below 0 the predicted overlap, -1 blocked
+then, with           [0,1]   per motion: time [s] of its first predicted contact with someone
+``motion_contacts``          / ``motions.CONTACT_NORM_S`` (1: none within the horizon, 0:
+(``MOTION_ENTRIES``)         blocked by a plant or stone)
 ====================  =====  ==================================================
 
 People slots (layout version 2, ``people_k`` > 0) hold the nearest tracked people within
@@ -54,6 +58,12 @@ straight line called safe. The same two entries, so version 4's index table hold
 Version 6 (``motions``) adds the motion entries: the same question for a fixed set of short
 motions (turning away, curving off, pushing through), because the contacts left after a stop
 rule happen inside walkways, where standing is not safe either (``ugv_stack.policy.motions``).
+
+Version 7 (``motion_contacts``) makes the motion entries signed and adds each motion's first
+predicted contact time: where every motion is predicted to touch someone, clearances clipped at
+0 tie, and the rule that ranks by the latest contact, then the deepest clearance
+(``eval --gate-latest-contact``, BENCHMARKS.md, twenty-sixth session) needs both to be
+learnt from the observation.
 
 The goal is the local sub-goal handed to the policy (a point on the global path, or the spray
 point when it is closer). Action ``a`` in [-1, 1]^2 maps to v = (a0 + 1) / 2 * V_MAX [m/s] and
@@ -102,10 +112,11 @@ class ObservationLayout:
     conflict_norm_m: float = 1.0  # clearance normalisation [m]
     conflict_walkways: bool = False  # people also predicted along the walkways (version 5)
     motions: bool = False  # motion entries (version 6)
+    motion_contacts: bool = False  # signed motion entries and contact times (version 7)
 
     @property
     def size(self) -> int:
-        return self.motion_offset + (MOTION_ENTRIES if self.motions else 0)
+        return self.contact_offset + (MOTION_ENTRIES if self.motion_contacts else 0)
 
     @property
     def people_offset(self) -> int:
@@ -127,13 +138,23 @@ class ObservationLayout:
         """Index of the first motion entry."""
         return self.conflict_offset + (CONFLICT_ENTRIES if self.conflict else 0)
 
+    @property
+    def contact_offset(self) -> int:
+        """Index of the first motion contact-time entry."""
+        return self.motion_offset + (MOTION_ENTRIES if self.motions else 0)
+
     def with_people(self, k: int) -> ObservationLayout:
         """This layout with ``k`` people slots (version 2 when ``k`` > 0)."""
         return replace(
             self,
             people_k=int(k),
             version=_version(
-                int(k), self.walkway, self.conflict, self.conflict_walkways, self.motions
+                int(k),
+                self.walkway,
+                self.conflict,
+                self.conflict_walkways,
+                self.motions,
+                self.motion_contacts,
             ),
         )
 
@@ -143,7 +164,12 @@ class ObservationLayout:
             self,
             walkway=bool(on),
             version=_version(
-                self.people_k, bool(on), self.conflict, self.conflict_walkways, self.motions
+                self.people_k,
+                bool(on),
+                self.conflict,
+                self.conflict_walkways,
+                self.motions,
+                self.motion_contacts,
             ),
         )
 
@@ -155,16 +181,38 @@ class ObservationLayout:
             self,
             conflict=on,
             conflict_walkways=ww,
-            version=_version(self.people_k, self.walkway, on, ww, self.motions),
+            version=_version(
+                self.people_k, self.walkway, on, ww, self.motions, self.motion_contacts
+            ),
         )
 
     def with_motions(self, on: bool = True) -> ObservationLayout:
-        """This layout with (or without) the motion entries (version 6 with them)."""
+        """This layout with (or without) the motion entries (version 6 with them); without,
+        also without their contact times."""
+        mc = self.motion_contacts and bool(on)
         return replace(
             self,
             motions=bool(on),
+            motion_contacts=mc,
             version=_version(
-                self.people_k, self.walkway, self.conflict, self.conflict_walkways, bool(on)
+                self.people_k, self.walkway, self.conflict, self.conflict_walkways, bool(on), mc
+            ),
+        )
+
+    def with_motion_contacts(self, on: bool = True) -> ObservationLayout:
+        """This layout with (or without) signed motion entries and the motions' contact times
+        (version 7 with them; they need the motion entries, added if missing)."""
+        lay = self.with_motions(True) if on else self
+        return replace(
+            lay,
+            motion_contacts=bool(on),
+            version=_version(
+                lay.people_k,
+                lay.walkway,
+                lay.conflict,
+                lay.conflict_walkways,
+                lay.motions,
+                bool(on),
             ),
         )
 
@@ -186,7 +234,10 @@ def _version(
     conflict: bool = False,
     cf_walk: bool = False,
     motions: bool = False,
+    contacts: bool = False,
 ) -> int:
+    if contacts:
+        return 7
     if motions:
         return 6
     if conflict:
@@ -215,6 +266,7 @@ def build_observation(
     walkway: np.ndarray | tuple[float, float] | None = None,
     conflict: np.ndarray | tuple[float, float] | None = None,
     motions: np.ndarray | None = None,
+    contacts: np.ndarray | None = None,
 ) -> np.ndarray:
     """Assemble the float32 observation (see the module table).
 
@@ -223,7 +275,10 @@ def build_observation(
     without ``layout.walkway``; None there means "outside, none ahead"); ``conflict`` that of
     :func:`conflict_entries` (ignored without ``layout.conflict``; None means "nobody near");
     ``motions`` that of :func:`~ugv_stack.policy.motions.motion_entries` (ignored without
-    ``layout.motions``; None means "nobody near, nothing in the way").
+    ``layout.motions``; None means "nobody near, nothing in the way"; signed in [-1, 1] with
+    ``layout.motion_contacts``); ``contacts`` that of
+    :func:`~ugv_stack.policy.motions.contact_entries` (ignored without
+    ``layout.motion_contacts``; None means "no contact").
     """
     s = np.asarray(sector_minima, dtype=np.float64)
     if s.shape != (layout.n_sectors,):
@@ -254,7 +309,13 @@ def build_observation(
         m = np.ones(MOTION_ENTRIES) if motions is None else np.asarray(motions, np.float64)
         if m.shape != (MOTION_ENTRIES,):
             raise ValueError(f"expected {MOTION_ENTRIES} motion entries, got shape {m.shape}")
-        parts.append(np.minimum(np.maximum(np.nan_to_num(m, nan=0.0), 0.0), 1.0))
+        lo = -1.0 if layout.motion_contacts else 0.0
+        parts.append(np.minimum(np.maximum(np.nan_to_num(m, nan=lo), lo), 1.0))
+    if layout.motion_contacts:
+        c = np.ones(MOTION_ENTRIES) if contacts is None else np.asarray(contacts, np.float64)
+        if c.shape != (MOTION_ENTRIES,):
+            raise ValueError(f"expected {MOTION_ENTRIES} contact entries, got shape {c.shape}")
+        parts.append(np.minimum(np.maximum(np.nan_to_num(c, nan=0.0), 0.0), 1.0))
     return np.concatenate(parts).astype(np.float32)
 
 
