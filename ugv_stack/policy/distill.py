@@ -308,12 +308,54 @@ def episode_seeds(seed: int, rnd: int, n: int) -> list[int]:
     return [(base + i) % EPISODE_SEED_SPAN for i in range(n)]
 
 
+def _save(
+    out: Path,
+    rows: list[dict],
+    actor: Actor,
+    cfg: DistillConfig,
+    lay: ObservationLayout,
+    tcard: dict,
+    warm: bool,
+    command: str,
+    samples: int,
+    wall: float,
+) -> None:
+    """Write ``rounds.csv`` and the exportable ``student.pt`` as they stand (after each
+    round, so that an interrupted run leaves its last round's student)."""
+    from ugv_stack.policy.train import git_commit
+
+    with (out / "rounds.csv").open("w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=list(rows[0]))
+        w.writeheader()
+        w.writerows(rows)
+    hyper = {**asdict(cfg), "hidden": list(cfg.hidden), "layer_norm": False}
+    teacher_training = tcard.get("training", {})
+    ck = {
+        "algo": "dagger",
+        "mode": "dynamic",
+        "agent": {"actor": actor.state_dict()},
+        "config": hyper,
+        "spec": {"command": command, "seed": cfg.seed, "preset": None, "init": cfg.teacher},
+        "episode": sum(r["episodes"] for r in rows),
+        "env_steps": int(samples),
+        "wall_s": wall,
+        "lineage_wall_s": float(teacher_training.get("lineage_wall_s") or 0.0) + wall,
+        "n_obs": lay.size,
+        "layout": lay.to_dict(),
+        "git_commit": git_commit(),
+        "success_rate_100": None,
+        "teacher": {"model": cfg.teacher, "training": teacher_training, "warm_start": warm},
+    }
+    tmp = out / "student.pt.tmp"
+    torch.save(ck, tmp)
+    tmp.replace(out / "student.pt")
+
+
 def distill(cfg: DistillConfig, out: Path, command: str = "", progress: bool = True) -> dict:
     """Run the rounds, write ``out/student.pt`` (exportable) and ``out/rounds.csv``; returns
     the summary."""
     from ugv_stack.policy.card import read_card
     from ugv_stack.policy.onnx_runner import OnnxPolicy
-    from ugv_stack.policy.train import git_commit
 
     cfg.validate()
     teacher = OnnxPolicy(cfg.teacher, expected_layout=None)
@@ -359,34 +401,13 @@ def distill(cfg: DistillConfig, out: Path, command: str = "", progress: bool = T
             "wall_s": time.monotonic() - t0,
         }
         rows.append(row)
+        _save(out, rows, actor, cfg, lay, tcard, warm, command, len(xs), row["wall_s"])
         if bar is not None:
             bar.set_postfix(round=rnd, success=f"{row['success_rate']:.1%}", loss=f"{loss:.4f}")
     if bar is not None:
         bar.close()
     wall = time.monotonic() - t0
-    with (out / "rounds.csv").open("w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=list(rows[0]))
-        w.writeheader()
-        w.writerows(rows)
-    hyper = {**asdict(cfg), "hidden": list(cfg.hidden), "layer_norm": False}
-    teacher_training = tcard.get("training", {})
-    ck = {
-        "algo": "dagger",
-        "mode": "dynamic",
-        "agent": {"actor": actor.state_dict()},
-        "config": hyper,
-        "spec": {"command": command, "seed": cfg.seed, "preset": None, "init": cfg.teacher},
-        "episode": sum(r["episodes"] for r in rows),
-        "env_steps": int(len(xs)),
-        "wall_s": wall,
-        "lineage_wall_s": float(teacher_training.get("lineage_wall_s") or 0.0) + wall,
-        "n_obs": lay.size,
-        "layout": lay.to_dict(),
-        "git_commit": git_commit(),
-        "success_rate_100": None,
-        "teacher": {"model": cfg.teacher, "training": teacher_training, "warm_start": warm},
-    }
-    torch.save(ck, out / "student.pt")
+    _save(out, rows, actor, cfg, lay, tcard, warm, command, len(xs), wall)
     _plot(rows, out / "rounds.png")
     return {
         "out": str(out),
