@@ -277,3 +277,18 @@ def test_eval_cli_rejects_bad_gate_options_in_one_line(model, capsys):
         err = cap.err.strip().splitlines()
         assert rc == 2 and len(err) == 1 and needle in err[0], (args, cap.err)
         assert "Traceback" not in cap.err and cap.out == ""
+
+
+def test_write_card_keeps_the_tracker_estimates_row_apart(tmp_path, capsys):
+    from ugv_stack.policy.card import read_card
+
+    m = _onnx_model(tmp_path / "h.onnx")
+    args = ["eval", "--model", str(m), "--field", "deploy/fields/demo_field.yaml"]
+    args += ["--episodes", "1", "--workers", "1", "--write-card", "--json"]
+    assert main(args) == 0 and main([*args, "--people-estimates", "tracker"]) == 0
+    capsys.readouterr()
+    ev = read_card(m)["evaluation"]
+    model_row = ev["dynamic/raw/deploy/fields/demo_field.yaml"]
+    tracker_row = ev["dynamic/raw/deploy/fields/demo_field.yaml/tracker"]
+    assert model_row["people_estimates"] == "model" and model_row["episodes"] == 1
+    assert tracker_row["people_estimates"] == "tracker" and tracker_row["episodes"] == 1

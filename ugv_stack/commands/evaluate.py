@@ -112,6 +112,8 @@ def _run(a: argparse.Namespace) -> int:
         card = read_card(spec.model)
         how = "shield" if a.shield else "gate" if a.gate_m is not None else "raw"
         key = f"{spec.mode}/{how}/{spec.field or 'generated'}"
+        if a.people_estimates != "model":  # the noise model's rows keep their old keys
+            key += f"/{a.people_estimates}"
         res["command"] = "ugv-stack " + " ".join(shlex.quote(x) for x in sys.argv[1:])
         card.setdefault("evaluation", {})[key] = res
         write_card(spec.model, card)
