@@ -14,6 +14,7 @@ from ugv_stack.cli import main
 from ugv_stack.errors import UserError
 from ugv_stack.policy.card import check_layout, read_card, runtime_layout
 from ugv_stack.policy.distill import (
+    CONTACT_STUDENT_MODEL,
     STOP,
     STUDENT_MODEL,
     TEACHER_MODEL,
@@ -207,6 +208,27 @@ def test_the_shipped_student_names_its_teacher_and_runs_in_the_runtime():
     assert pol.layout == LAY
     v, w = pol(np.zeros(LAY.size, np.float32))
     assert 0.0 <= v <= 0.22 and -2.0 <= w <= 2.0
+
+
+def test_the_shipped_contact_student_is_layout_seven_and_runs_in_the_runtime(capsys):
+    card = read_card(CONTACT_STUDENT_MODEL)
+    assert card["algo"] == "dagger" and card["parity_max_abs_diff"] <= 1e-5
+    assert card["training"]["init"] == "ugv_stack/policy/models/td3_farm.onnx"
+    assert "--latest-contact" in card["training"]["command"]
+    for key in ("dynamic/raw/generated", "dynamic/raw/generated/tracker"):
+        assert card["evaluation"][key]["episodes"] == 500
+    lay7 = student_layout(DEFAULT_LAYOUT, motions=True, contacts=True)
+    pol = OnnxPolicy(CONTACT_STUDENT_MODEL)
+    assert pol.layout == lay7
+    v, w = pol(np.zeros(lay7.size, np.float32))
+    assert 0.0 <= v <= 0.22 and -2.0 <= w <= 2.0
+    # One SIL mission in the full onboard loop: the runtime builds its layout-7 observation.
+    args = ["bench", "sil", "--episodes", "1", "--workers", "1", "--supervisor", "on"]
+    assert main([*args, "--model", str(CONTACT_STUDENT_MODEL), "--json"]) == 0
+    res = json.loads(capsys.readouterr().out)
+    assert res["conditions"]["on"]["episodes"] == 1 and res["policy"].endswith(
+        "dagger_lc_farm.onnx"
+    )
 
 
 @pytest.mark.parametrize(

@@ -46,7 +46,9 @@ from ugv_stack.policy.splits import TRAIN_FIELD_SEEDS
 
 MODELS = Path(__file__).resolve().parent / "models"
 TEACHER_MODEL = MODELS / "td3_farm.onnx"  # the shipped TD3 static stage (the runtime's default)
-STUDENT_MODEL = MODELS / "dagger_farm.onnx"  # its shipped student: the best raw policy
+STUDENT_MODEL = MODELS / "dagger_farm.onnx"  # its shipped layout-5 student (stop rule)
+# The shipped layout-7 student (latest-contact motion rule): the best raw policy on the benchmark.
+CONTACT_STUDENT_MODEL = MODELS / "dagger_lc_farm.onnx"
 STOP = np.array([-1.0, 0.0], np.float32)  # the normalised action for v = 0, w = 0
 EPISODE_SEED_SPAN = 1_000_000  # training episode seeds stay below this (evaluation's do not)
 ROUND_SEED_STRIDE = 50_021  # episode seeds of consecutive rounds start this far apart
