@@ -504,16 +504,12 @@ class FarmNavEnv(gym.Env):
         )
         return obs, info
 
-    def command_clearance(self, v: float, w: float) -> float:
+    def command_contact(self, v: float, w: float) -> tuple[float, float]:
         """The smallest predicted clearance [m] to the people of the last observation's people
         estimates (this step's, before the layout's latency) of holding (v [m/s], w [rad/s])
-        from the true pose (``ugv_stack.policy.motions.command_clearance``; along the walkways
-        too where the layout predicts so); inf when the layout has no people entries."""
-        return self.command_contact(v, w)[0]
-
-    def command_contact(self, v: float, w: float) -> tuple[float, float]:
-        """:meth:`command_clearance` and the time [s] of the first predicted contact
-        (``ugv_stack.policy.motions.command_contact``); (inf, inf) without people entries."""
+        from the true pose, and the time [s] of the first predicted contact
+        (``ugv_stack.policy.motions.command_contact``; along the walkways too where the layout
+        predicts so); (inf, inf) when the layout has no people entries."""
         seen = self._seen_now
         if seen is None:
             return math.inf, math.inf

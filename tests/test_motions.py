@@ -24,7 +24,6 @@ from ugv_stack.policy.motions import (
     ROBOT_FRAME_PATHS,
     arc_path,
     best_motion,
-    command_clearance,
     command_contact,
     contact_entries,
     contact_times,
@@ -239,8 +238,9 @@ def test_a_held_command_is_predicted_as_the_motion_of_the_same_arc():
             continue
         np.testing.assert_allclose(arc_path(pose, v, w), motion_paths(pose)[k], atol=1e-12)
         e = motion_entries(pose, *people, 3.5, 1000.0)[k] * 1000.0
-        assert max(command_clearance(pose, v, w, *people, 3.5), 0.0) == pytest.approx(e, abs=1e-9)
-    assert command_clearance(pose, 0.2, 0.0, [[9.0, 9.0]], [[0.0, 0.0]], 3.5) == math.inf
+        c = command_contact(pose, v, w, *people, 3.5)[0]
+        assert max(c, 0.0) == pytest.approx(e, abs=1e-9)
+    assert command_contact(pose, 0.2, 0.0, [[9.0, 9.0]], [[0.0, 0.0]], 3.5)[0] == math.inf
 
 
 def test_the_growth_margin_takes_growth_times_t_off_each_predicted_clearance():
@@ -249,7 +249,7 @@ def test_the_growth_margin_takes_growth_times_t_off_each_predicted_clearance():
     # (growth * 3 s) counts; a walker coming at 0.8 m/s is closest at the horizon too.
     e = motion_entries(pose, [[2.2, 1.0]], [[0.0, 0.0]], 3.5, 1.0, growth_mps=0.1)
     assert e[STAND] == pytest.approx(1.2 - 0.3 - MOTION_RADIUS_M, abs=1e-9)
-    c = command_clearance(pose, 0.0, 0.0, [[4.0, 1.0]], [[-0.8, 0.0]], 3.5, growth_mps=0.1)
+    c = command_contact(pose, 0.0, 0.0, [[4.0, 1.0]], [[-0.8, 0.0]], 3.5, growth_mps=0.1)[0]
     assert c == pytest.approx(0.6 - 0.3 - MOTION_RADIUS_M, abs=1e-9)
     # Zero growth is the observation's entries exactly.
     np.testing.assert_array_equal(
@@ -274,7 +274,6 @@ def test_first_contact_times_say_when_each_motion_would_touch_the_walker():
     # The held command's figures are those of the motion with the same arc.
     c, t = command_contact(pose, 0.22, 0.0, walker, vel, 3.5)
     assert (c, t) == (pytest.approx(clear[STRAIGHT]), pytest.approx(1.4))
-    assert c == command_clearance(pose, 0.22, 0.0, walker, vel, 3.5)
     # Nobody seen: no contact; a motion into a plant: blocked at once.
     nobody = motion_contacts(pose, np.zeros((0, 2)), np.zeros((0, 2)), 3.5)
     assert np.isinf(nobody[0]).all() and np.isinf(nobody[1]).all()
@@ -328,55 +327,48 @@ def test_the_rule_with_the_command_check_also_acts_where_only_the_command_is_not
     assert motion_rule(0.1, e, sub, 0.3, 0.5, command_m=0.65) is None
 
 
-def test_the_simulator_fills_the_motion_entries_without_changing_the_rest():
+def _lockstep(lay_a, lay_b, steps: int = 150):
+    """Two simulators on the demo field, one layout each, the same seed and actions: yields
+    their observations side by side, each checked against its observation space."""
     from sim.env import FarmNavEnv
 
     demo = "deploy/fields/demo_field.yaml"
-    a = FarmNavEnv(mode="dynamic", field=demo, layout=LAY5)
-    b = FarmNavEnv(mode="dynamic", field=demo, layout=LAY6)
-    oa, _ = a.reset(seed=3)
-    ob, _ = b.reset(seed=3)
-    assert b.observation_space.shape == (LAY6.size,)
-    low = []
-    for _ in range(150):
-        np.testing.assert_array_equal(oa, ob[: LAY5.size])
-        assert b.observation_space.contains(ob)
-        low.append(float(ob[LAY6.motion_offset :].min()))
+    a = FarmNavEnv(mode="dynamic", field=demo, layout=lay_a)
+    b = FarmNavEnv(mode="dynamic", field=demo, layout=lay_b)
+    try:
+        oa, _ = a.reset(seed=3)
+        ob, _ = b.reset(seed=3)
+        assert b.observation_space.shape == (lay_b.size,)
         act = np.array([0.6, 0.1], np.float32)
-        oa, _, ta, ra, _ = a.step(act)
-        ob, _, tb, rb, _ = b.step(act)
-        if ta or ra or tb or rb:
-            break
-    a.close()
-    b.close()
+        for _ in range(steps):
+            assert a.observation_space.contains(oa) and b.observation_space.contains(ob)
+            yield oa, ob
+            oa, _, ta, ra, _ = a.step(act)
+            ob, _, tb, rb, _ = b.step(act)
+            if ta or ra or tb or rb:
+                break
+    finally:
+        a.close()
+        b.close()
+
+
+def test_the_simulator_fills_the_motion_entries_without_changing_the_rest():
+    low = []
+    for oa, ob in _lockstep(LAY5, LAY6):
+        np.testing.assert_array_equal(oa, ob[: LAY5.size])
+        low.append(float(ob[LAY6.motion_offset :].min()))
     assert min(low) < 1.0  # a person or a plant came near some motion
 
 
 def test_the_simulator_fills_layout_seven_consistently_with_layout_six():
-    from sim.env import FarmNavEnv
-
-    demo = "deploy/fields/demo_field.yaml"
-    a = FarmNavEnv(mode="dynamic", field=demo, layout=LAY6)
-    b = FarmNavEnv(mode="dynamic", field=demo, layout=LAY7)
-    oa, _ = a.reset(seed=3)
-    ob, _ = b.reset(seed=3)
-    assert b.observation_space.shape == (LAY7.size,)
     touched = False
-    for _ in range(150):
-        assert b.observation_space.contains(ob)
+    for oa, ob in _lockstep(LAY6, LAY7):
         np.testing.assert_array_equal(oa[: LAY6.motion_offset], ob[: LAY6.motion_offset])
         signed, tc = ob[LAY7.motion_offset : LAY7.contact_offset], ob[LAY7.contact_offset :]
         np.testing.assert_array_equal(oa[LAY6.motion_offset :], np.clip(signed, 0.0, 1.0))
         assert (tc[signed > 0] == 1.0).all()  # clear motions: no contact predicted
         assert (tc[signed <= -1.0] < 1.0).all()  # blocked ones: at once
         touched |= bool((tc < 1.0).any())
-        act = np.array([0.6, 0.1], np.float32)
-        oa, _, ta, ra, _ = a.step(act)
-        ob, _, tb, rb, _ = b.step(act)
-        if ta or ra or tb or rb:
-            break
-    a.close()
-    b.close()
     assert touched
 
 

@@ -222,7 +222,7 @@ def test_people_estimates_can_come_from_the_onboard_tracker():
         np.testing.assert_array_equal(a, b)
 
 
-def test_command_clearance_uses_the_observations_people_and_pose():
+def test_command_contact_uses_the_observations_people_and_pose():
     """The distill teacher's command check: holding (0, 0) is the observation's standing
     motion entry (same estimates, same pose); without people entries it is inf."""
     from tests.sim_fixtures import ARENA
@@ -236,7 +236,7 @@ def test_command_clearance_uses_the_observations_people_and_pose():
     stand = lay.motion_offset + MOTIONS.index((0.0, 0.0, 0.0, 0.0))
     checked = 0
     for _ in range(20):
-        c = env.command_clearance(0.0, 0.0)
+        c = env.command_contact(0.0, 0.0)[0]
         if math.isfinite(c):
             assert obs[stand] == pytest.approx(
                 min(max(c, 0.0) / lay.conflict_norm_m, 1.0), abs=1e-6
@@ -246,4 +246,4 @@ def test_command_clearance_uses_the_observations_people_and_pose():
     assert checked >= 15
     plain = FarmNavEnv(mode="dynamic", field=ARENA)
     plain.reset(seed=3, options=opts)
-    assert plain.command_clearance(0.0, 0.0) == math.inf
+    assert plain.command_contact(0.0, 0.0) == (math.inf, math.inf)

@@ -259,20 +259,6 @@ def command_contact(
     return float(series.min()), float(_first_contact_s(series)[0])
 
 
-def command_clearance(
-    pose: tuple[float, float, float],
-    v: float,
-    w: float,
-    positions: np.ndarray,
-    velocities: np.ndarray,
-    people_range_m: float,
-    along: Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray | None] | None = None,
-    growth_mps: float = 0.0,
-) -> float:
-    """The clearance [m] of :func:`command_contact` alone; inf with nobody seen."""
-    return command_contact(pose, v, w, positions, velocities, people_range_m, along, growth_mps)[0]
-
-
 def best_motion(
     entries_m: np.ndarray,
     subgoal_rf: tuple[float, float],
@@ -310,7 +296,7 @@ def motion_rule(
     """The motion teacher's decision: None (keep the policy's command) while driving the path
     on is predicted to keep ``clear_m`` [m] (``drive_m``), else the index of :func:`best_motion`
     if it is clearer than the path, else None. With ``command_m`` (the policy's own command's
-    :func:`command_clearance`) that command must keep ``clear_m`` too, and the best motion must
+    clearance from :func:`command_contact`) that command must keep ``clear_m`` too, and the best motion must
     be clearer than it: a policy that turns on the spot where someone will walk is not kept
     because the path would be clear. With ``contact_s`` and ``command_contact_s`` (the motions'
     and the command's first predicted contact [s], :func:`motion_contacts`,
